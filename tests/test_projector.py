@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dualpix.errors import DualpixError
-from dualpix.patterns import Placement, bernoulli_signs, halves
+from dualpix.patterns import bernoulli_signs, halves
 from dualpix.projector import AUTO_CELL, open_projector
 
 
@@ -32,7 +32,8 @@ def test_auto_frame_is_fitted_to_the_grid_and_fixed_frames_centre_it():
 
 def test_explicit_region_and_blank_frame():
     with open_projector("offscreen:64x48") as projector:
-        projector.place((4, 4), Placement((48, 64), (4, 4), x=3, y=5, cell=7))
+        placement = projector.place((4, 4), (3, 5, 29, 28))
+        assert (placement.x, placement.y, placement.cell) == (3, 5, 7)
         projector.show(np.eye(4, dtype=np.uint8))
         frame = projector.read_frame()
         assert frame[5:12, 3:10].min() == 1.0 and frame[5:12, 10:17].max() == 0.0

@@ -43,19 +43,22 @@ def _build_parser() -> argparse.ArgumentParser:
     scan = commands.add_parser("scan", help="acquire patterns with a sensor")
     modes = scan.add_subparsers(dest="mode", required=True, parser_class=_Parser)
     single = modes.add_parser("single-pixel", help="one sensor value per frame")
-    single.add_argument("--sensor", required=True, help="sensor URL, e.g. sim://?scene=camera")
+    single.add_argument("--sensor", help="sensor URL, e.g. sim://?scene=camera")
     transport = modes.add_parser("transport", help="one camera image per frame")
-    transport.add_argument("--camera", required=True, help="camera URL, e.g. camera://sim")
+    transport.add_argument("--camera", help="camera URL, e.g. camera://sim")
     for parser_ in (single, transport):
-        parser_.add_argument("--projector", default="offscreen", help="offscreen[:WxH]")
-        parser_.add_argument("--size", type=_grid_size, required=True, help="grid N or WxH")
-        amount = parser_.add_mutually_exclusive_group(required=True)
+        parser_.add_argument("--projector", help="offscreen[:WxH] (default offscreen)")
+        parser_.add_argument("--size", type=_grid_size, help="grid N or WxH")
+        amount = parser_.add_mutually_exclusive_group()
         amount.add_argument("--ratio", type=float, help="patterns as a fraction of the pixels")
         amount.add_argument("--patterns", type=int, help="number of patterns")
-        parser_.add_argument("--validation", type=int, default=0, help="held-out patterns")
-        parser_.add_argument("--seed", type=int, default=0, help="pattern set seed")
+        parser_.add_argument("--validation", type=int, help="held-out patterns (default 0)")
+        parser_.add_argument("--seed", type=int, help="pattern set seed (default 0)")
         parser_.add_argument("--out", type=Path, required=True, help="acquisition file (.h5)")
         parser_.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+        parser_.add_argument(
+            "--resume", action="store_true", help="continue --out where it stopped"
+        )
         parser_.add_argument("--quiet", action="store_true", help="no progress bar")
         parser_.add_argument("--json", action="store_true", help="one JSON object, last line")
 
@@ -145,28 +148,27 @@ def _demo(args) -> dict:
 
 
 def _scan(args) -> dict:
-    from dualpix.scan import ScanPlan, scan_single_pixel, scan_transport
+    from dualpix.scan import scan_single_pixel, scan_transport
 
-    if args.ratio is not None:
-        plan = ScanPlan.from_ratio(args.size, args.ratio, args.seed, args.validation)
-    else:
-        plan = ScanPlan(args.size, args.patterns, args.seed, args.validation)
     if args.mode == "single-pixel":
         run, url = scan_single_pixel, args.sensor
     else:
         run, url = scan_transport, args.camera
     summary = run(
-        plan,
+        _scan_plan(args),
         url,
         args.projector,
         args.out,
         progress=not (args.quiet or args.json),
         overwrite=args.overwrite,
+        resume=args.resume,
     )
+    plan = summary.plan
     state = "interrupted" if summary.interrupted else "done"
     print(
         f"{state}: {summary.measured}/{plan.count} patterns"
         + (f" + {summary.validated}/{plan.validation} held out" if plan.validation else "")
+        + (f" (resumed from {summary.resumed_from})" if args.resume else "")
         + f" in {summary.seconds:.1f} s -> {summary.path}",
         file=sys.stderr if args.json else sys.stdout,
     )
@@ -175,10 +177,30 @@ def _scan(args) -> dict:
         "measured": summary.measured,
         "planned": plan.count,
         "validation": summary.validated,
-        "resumed_from": 0,
+        "resumed_from": summary.resumed_from,
         "seconds": round(summary.seconds, 3),
         "interrupted": summary.interrupted,
     }
+
+
+def _scan_plan(args):
+    """The plan from --size and --patterns or --ratio; None when resuming without them (the
+    file has it)."""
+    from dualpix.scan import ScanPlan
+
+    given = (args.size, args.ratio, args.patterns, args.seed, args.validation)
+    if args.resume and all(value is None for value in given):
+        return None
+    if args.size is None or (args.ratio is None and args.patterns is None):
+        raise DualpixError(
+            "a scan needs --size and one of --patterns or --ratio "
+            "(with --resume they may be left out: the file has them)"
+        )
+    seed = 0 if args.seed is None else args.seed
+    validation = 0 if args.validation is None else args.validation
+    if args.ratio is not None:
+        return ScanPlan.from_ratio(args.size, args.ratio, seed, validation)
+    return ScanPlan(args.size, args.patterns, seed, validation)
 
 
 def _reconstruct(args) -> dict:

@@ -80,15 +80,29 @@ class Placement:
     @classmethod
     def centred(cls, frame_shape: tuple[int, int], grid_shape: tuple[int, int]) -> "Placement":
         """The largest whole-pixel cell that fits, with the region centred on the frame."""
+        return cls.within(frame_shape, grid_shape, (0, 0, frame_shape[1], frame_shape[0]))
+
+    @classmethod
+    def within(
+        cls,
+        frame_shape: tuple[int, int],
+        grid_shape: tuple[int, int],
+        bounds: tuple[int, int, int, int],
+    ) -> "Placement":
+        """The largest whole-pixel cell that fits ``bounds`` (x, y, width, height in projector
+        pixels), the grid centred in it: how ``--region`` chooses the pattern-pixel size."""
         fh, fw = frame_shape
         gh, gw = grid_shape
-        cell = min(fh // gh, fw // gw)
+        bx, by, bw, bh = bounds
+        cell = min(bh // gh, bw // gw)
         if cell < 1:
             raise DualpixError(
-                f"a {gw}x{gh} pattern grid does not fit the {fw}x{fh} projector frame; "
-                "choose a smaller --size or a larger projector"
+                f"a {gw}x{gh} pattern grid does not fit the {bw}x{bh} region of the {fw}x{fh} "
+                "projector frame; choose a smaller --size or a larger projector or --region"
             )
-        return cls(frame_shape, grid_shape, (fw - gw * cell) // 2, (fh - gh * cell) // 2, cell)
+        return cls(
+            frame_shape, grid_shape, bx + (bw - gw * cell) // 2, by + (bh - gh * cell) // 2, cell
+        )
 
     def upscale(self, grid: np.ndarray) -> np.ndarray:
         """The whole projector frame with ``grid`` drawn into the region by nearest neighbour."""

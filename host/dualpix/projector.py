@@ -6,6 +6,7 @@ nearest filtering into the region, so each pattern pixel is a whole block of pro
 """
 
 import re
+import time
 
 import numpy as np
 
@@ -66,13 +67,21 @@ class OffscreenProjector:
         self._texture = None
         self.placement: Placement | None = None
         self.frames_shown = 0
+        self.shown_at = 0.0
+        """``time.perf_counter()`` when the last frame was drawn (a simulated display's latency
+        counts from there)"""
 
-    def place(self, grid_shape: tuple[int, int], region: Placement | None = None) -> Placement:
-        """Fix where pattern grids are drawn (default: the largest centred whole-pixel region)."""
+    def place(
+        self, grid_shape: tuple[int, int], region: tuple[int, int, int, int] | None = None
+    ) -> Placement:
+        """Fix where pattern grids are drawn: the largest whole-pixel cell that fits ``region``
+        (x, y, width, height in projector pixels; default the whole frame), centred in it."""
         gh, gw = grid_shape
         if self.frame_shape is None:
             self.frame_shape = (gh * AUTO_CELL, gw * AUTO_CELL)
-        self.placement = region or Placement.centred(self.frame_shape, grid_shape)
+        height, width = self.frame_shape
+        bounds = region or (0, 0, width, height)
+        self.placement = Placement.within(self.frame_shape, grid_shape, bounds)
         if self._fbo is None:
             height, width = self.frame_shape
             self._fbo = self._ctx.simple_framebuffer((width, height), components=1)
@@ -98,8 +107,13 @@ class OffscreenProjector:
         x, y, width, height = self.placement.region
         self._fbo.viewport = (x, self.frame_shape[0] - y - height, width, height)
         self._quad.render(self._moderngl.TRIANGLE_STRIP)
+        self._shown()
+
+    def _shown(self) -> None:
+        """Count the frame, note when it was drawn, and hand it to the publish hook."""
         self._ctx.finish()
         self.frames_shown += 1
+        self.shown_at = time.perf_counter()
         if self.publish is not None:
             self.publish(self)
 
@@ -107,10 +121,7 @@ class OffscreenProjector:
         """All projector pixels off (a dark frame)."""
         self._require_placement()
         self._fbo.clear(0.0, 0.0, 0.0, 1.0)
-        self._ctx.finish()
-        self.frames_shown += 1
-        if self.publish is not None:
-            self.publish(self)
+        self._shown()
 
     def read_frame(self) -> np.ndarray:
         """The displayed frame as float32 in [0, 1], row 0 at the top."""

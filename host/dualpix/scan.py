@@ -12,10 +12,11 @@ import numpy as np
 
 from dualpix.cameras import open_camera
 from dualpix.errors import DualpixError
-from dualpix.patterns import bernoulli_signs, halves, pack_signs
+from dualpix.interrupts import stop_on_signals
+from dualpix.patterns import bernoulli_signs, halves, pack_signs, unpack_signs
 from dualpix.projector import open_projector
 from dualpix.sensors import open_sensor
-from dualpix.store import AcquisitionWriter
+from dualpix.store import AcquisitionWriter, read_header
 
 
 @dataclass(frozen=True)
@@ -53,107 +54,210 @@ class ScanPlan:
 
 
 @dataclass(frozen=True)
+class ScanOptions:
+    """How to run a scan, as opposed to what to measure (the plan)."""
+
+    progress: bool = True
+    overwrite: bool = False
+    """replace an existing ``out``"""
+    resume: bool = False
+    """go on with the file ``out`` where it stopped"""
+
+    def __post_init__(self) -> None:
+        if self.resume and self.overwrite:
+            raise DualpixError("--resume and --overwrite contradict each other; choose one")
+
+
+@dataclass(frozen=True)
 class ScanSummary:
     path: Path
     measured: int
     validated: int
     seconds: float
     interrupted: bool
+    resumed_from: int
+    """patterns (scan, then held-out) already measured when this run began"""
+    plan: ScanPlan
 
 
 def scan_single_pixel(
-    plan: ScanPlan,
-    sensor_url: str,
-    projector_spec: str,
+    plan: ScanPlan | None,
+    sensor_url: str | None,
+    projector_spec: str | None,
     out: str | Path,
     progress: bool = True,
     overwrite: bool = False,
+    **options,
 ) -> ScanSummary:
     """A single-pixel scan: one sensor value per frame (a camera counts as the sum of its
-    pixels)."""
-    return _scan("single-pixel", plan, sensor_url, projector_spec, out, progress, overwrite)
+    pixels). With ``resume=True`` a ``None`` plan, URL or projector is taken from the file."""
+    options = ScanOptions(progress=progress, overwrite=overwrite, **options)
+    return _scan("single-pixel", plan, sensor_url, projector_spec, Path(out), options)
 
 
 def scan_transport(
-    plan: ScanPlan,
-    camera_url: str,
-    projector_spec: str,
+    plan: ScanPlan | None,
+    camera_url: str | None,
+    projector_spec: str | None,
     out: str | Path,
     progress: bool = True,
     overwrite: bool = False,
+    **options,
 ) -> ScanSummary:
     """A full-transport scan: one camera image per frame."""
-    return _scan("transport", plan, camera_url, projector_spec, out, progress, overwrite)
+    options = ScanOptions(progress=progress, overwrite=overwrite, **options)
+    return _scan("transport", plan, camera_url, projector_spec, Path(out), options)
 
 
-def _scan(mode, plan, url, projector_spec, out, progress, overwrite) -> ScanSummary:
-    """Measure ``plan``, writing the acquisition file ``out`` as it goes.
+_DEVICE = {"single-pixel": "sensor", "transport": "camera"}
+
+
+@dataclass(frozen=True)
+class _Setup:
+    """A scan's plan, sensor, projector and region, from the caller or the file it resumes."""
+
+    plan: ScanPlan
+    url: str
+    projector_spec: str
+    region: tuple[int, int, int, int] | None
+
+
+def _setup(mode: str, plan, url, projector_spec, out: Path, options: ScanOptions) -> _Setup:
+    """What to scan: as given, or, resuming, as the file says (anything given must agree)."""
+    if not options.resume:
+        if out.exists() and not options.overwrite:
+            raise DualpixError(f"{out} already exists; choose another --out or pass --overwrite")
+        if plan is None:
+            raise DualpixError("a new scan needs a plan; give --size and --patterns or --ratio")
+        if url is None:
+            raise DualpixError(f"a new {mode} scan needs --{_DEVICE[mode]} URL")
+        return _Setup(plan, url, projector_spec or "offscreen", None)
+    if not out.exists():
+        raise DualpixError(f"--resume: {out} does not exist; start the scan without --resume")
+    header = read_header(out)
+    if header.mode != mode:
+        raise DualpixError(f"{out} is a {header.mode} scan; resume it with scan {header.mode}")
+    stored = ScanPlan(header.pattern_shape, header.count, header.seed, header.validation)
+    if plan is not None and plan != stored:
+        raise DualpixError(
+            f"--resume: {out} holds {_describe(stored)}, not {_describe(plan)}; "
+            "give the same --size, --patterns, --seed and --validation, or leave them out"
+        )
+    attrs = header.attrs
+    region = attrs.get("region")
+    return _Setup(
+        stored,
+        url or _attribute_text(attrs, "sensor", out),
+        projector_spec or _attribute_text(attrs, "projector", out),
+        tuple(int(v) for v in region) if region is not None else None,
+    )
+
+
+def _describe(plan: ScanPlan) -> str:
+    h, w = plan.grid_shape
+    return f"{plan.count} patterns of {w}x{h}, seed {plan.seed}, {plan.validation} held out"
+
+
+def _attribute_text(attrs: dict, name: str, out: Path) -> str:
+    value = attrs.get(name)
+    value = value.decode() if isinstance(value, bytes) else value
+    if not isinstance(value, str):
+        raise DualpixError(f"--resume: {out} does not record its {name}; give it again")
+    return value
+
+
+def _scan(mode, plan, url, projector_spec, out: Path, options: ScanOptions) -> ScanSummary:
+    """Measure the plan, writing the acquisition file ``out`` as it goes.
 
     Dark and flood readings come first; then each pattern's positive and negative halves,
     then the held-out validation patterns (further rows of the same pattern set). Ctrl-C stops
-    after the current pattern with everything measured so far on disk. An existing file is
-    never replaced unless ``overwrite`` says so: it may hold a scan.
+    after the current pattern with everything measured so far on disk, and ``resume`` goes on
+    from there. An existing file is never replaced unless ``overwrite`` says so: it may hold a
+    scan.
     """
-    if Path(out).exists() and not overwrite:
-        raise DualpixError(f"{out} already exists; choose another --out or pass --overwrite")
+    setup = _setup(mode, plan, url, projector_spec, out, options)
+    plan = setup.plan
     started = time.perf_counter()
-    with open_projector(projector_spec) as projector:
-        placement = projector.place(plan.grid_shape)
-        sensor = (
-            open_sensor(url, projector) if mode == "single-pixel" else open_camera(url, projector)
-        )
+    with open_projector(setup.projector_spec) as projector:
+        placement = projector.place(plan.grid_shape, setup.region)
+        if setup.region is not None and placement.region != setup.region:
+            raise DualpixError(
+                f"--resume: {setup.projector_spec} places the grid at {placement.region}, "
+                f"not at the file's {setup.region}; resume with the scan's own --projector"
+            )
+        opener = open_sensor if mode == "single-pixel" else open_camera
+        sensor = opener(setup.url, projector)
         try:
-            signs = bernoulli_signs(plan.seed, plan.grid_shape, plan.count)
-            held_out = bernoulli_signs(plan.seed, plan.grid_shape, plan.validation, plan.count)
-            attrs = {
-                "sensor": url,
-                "projector": projector_spec,
-                "region": np.asarray(placement.region, dtype=np.int64),
-                "cell": placement.cell,
-                **{f"sensor_{k}": v for k, v in sensor.describe().items()},
-            }
-            projector.blank()
-            dark = np.asarray(sensor.measure(0, "dark"), dtype=np.float32)
-            projector.show(np.ones(plan.grid_shape, dtype=np.uint8))
-            flood = np.asarray(sensor.measure(0, "flood"), dtype=np.float32)
-            with AcquisitionWriter(
-                out,
-                mode,
-                plan.grid_shape,
-                plan.seed,
-                pack_signs(signs),
-                measurement_shape=dark.shape,
-                attrs=attrs,
-                validation_patterns=pack_signs(held_out),
-            ) as writer:
-                writer.write_dataset("dark", dark)
-                writer.write_dataset("flood", flood)
-                truth = getattr(sensor, "ground_truth", None)
-                for name, value in (truth() if truth is not None else {}).items():
-                    writer.write_dataset(f"ground_truth/{name}", value.astype(np.float32))
-                interrupted = _measure_patterns(
-                    signs, held_out, plan.grid_shape, projector, sensor, writer, progress
-                )
+            if options.resume:
+                writer = AcquisitionWriter.reopen(out)
+            else:
+                writer = _create(mode, plan, setup, placement, projector, sensor, out)
+            with writer:
+                resumed_from = writer.completed + writer.validation_completed
+                interrupted = _measure_patterns(writer, plan.grid_shape, projector, sensor, options)
                 writer.flush()
                 measured, validated = writer.completed, writer.validation_completed
         finally:
             sensor.close()
     seconds = time.perf_counter() - started
-    return ScanSummary(Path(out), measured, validated, seconds, interrupted)
+    return ScanSummary(out, measured, validated, seconds, interrupted, resumed_from, plan)
 
 
-def _measure_patterns(
-    signs, held_out, grid_shape, projector, sensor, writer, progress: bool
-) -> bool:
-    """The acquisition loop; returns True if the user interrupted it."""
+def _create(mode, plan: ScanPlan, setup: _Setup, placement, projector, sensor, out: Path):
+    """Measure dark and flood, then create the file with everything known before the
+    patterns: attributes, all patterns, dark, flood and the simulator's ground truth."""
+    attrs = {
+        "sensor": setup.url,
+        "projector": setup.projector_spec,
+        "region": np.asarray(placement.region, dtype=np.int64),
+        "cell": placement.cell,
+        **{f"sensor_{k}": v for k, v in sensor.describe().items()},
+    }
+    projector.blank()
+    dark = np.asarray(sensor.measure(0, "dark"), dtype=np.float32)
+    projector.show(np.ones(plan.grid_shape, dtype=np.uint8))
+    flood = np.asarray(sensor.measure(0, "flood"), dtype=np.float32)
+    signs = bernoulli_signs(plan.seed, plan.grid_shape, plan.count)
+    held_out = bernoulli_signs(plan.seed, plan.grid_shape, plan.validation, plan.count)
+    writer = AcquisitionWriter(
+        out,
+        mode,
+        plan.grid_shape,
+        plan.seed,
+        pack_signs(signs),
+        measurement_shape=dark.shape,
+        attrs=attrs,
+        validation_patterns=pack_signs(held_out),
+    )
+    writer.write_dataset("dark", dark)
+    writer.write_dataset("flood", flood)
+    truth = getattr(sensor, "ground_truth", None)
+    for name, value in (truth() if truth is not None else {}).items():
+        writer.write_dataset(f"ground_truth/{name}", value.astype(np.float32))
+    return writer
+
+
+def _measure_patterns(writer, grid_shape, projector, sensor, options: ScanOptions) -> bool:
+    """The acquisition loop from where the file stands; returns True if it was stopped."""
     from dualpix.progress import ProgressBar
 
-    work = [(writer.append, 0, signs), (writer.append_validation, len(signs), held_out)]
-    total = len(signs) + len(held_out)
-    with ProgressBar("scan", progress) as bar:
+    pixels = grid_shape[0] * grid_shape[1]
+    work = [
+        (writer.append, 0, writer.completed, writer.packed_patterns()),
+        (
+            writer.append_validation,
+            writer.count,
+            writer.validation_completed,
+            writer.packed_patterns(validation=True),
+        ),
+    ]
+    total = writer.count + writer.validation_count
+    with ProgressBar("scan", options.progress) as bar, stop_on_signals() as stop:
         try:
-            for record, first, rows in work:
-                for offset, row in enumerate(rows):
+            for record, first, done, packed in work:
+                for offset, row in enumerate(_rows(packed, done, pixels), start=done):
+                    if stop.requested:
+                        return True
                     positive, negative = halves(row, grid_shape)
                     projector.show(positive)
                     up = sensor.measure(first + offset, "positive")
@@ -163,4 +267,11 @@ def _measure_patterns(
                     bar(first + offset + 1, total)
         except KeyboardInterrupt:
             return True
-    return False
+    return stop.requested
+
+
+def _rows(packed: np.ndarray, start: int, pixels: int, block: int = 256):
+    """The ±1 patterns from row ``start`` on, unpacked a block at a time (not all at once:
+    a large scan's signs would take k·n bytes)."""
+    for first in range(start, len(packed), block):
+        yield from unpack_signs(packed[first : first + block], pixels, np.int8)

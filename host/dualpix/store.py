@@ -68,23 +68,29 @@ class Acquisition:
 class _Series:
     """One set of patterns with both halves measured in order: the scan's or the validation's."""
 
-    def __init__(self, group, packed_patterns: np.ndarray, measurement_shape: tuple[int, ...]):
+    def __init__(self, group):
         self.group = group
-        self.count = len(packed_patterns)
+        self.count = len(group["patterns"])
+        self.completed = int(group.attrs["completed"])
+        self.pending: list[tuple[np.ndarray, np.ndarray]] = []
+
+    @classmethod
+    def create(cls, group, packed_patterns: np.ndarray, measurement_shape: tuple[int, ...]):
+        """Lay out a new series: its patterns and both halves, full size, NaN until measured."""
+        count = len(packed_patterns)
         group.attrs["completed"] = 0
         group.create_dataset("patterns", data=packed_patterns, dtype=np.uint8)
         per_pattern = 4 * int(np.prod(measurement_shape, dtype=np.int64))
-        rows = max(1, min(self.count, FLUSH_PATTERNS, CHUNK_BYTES // max(per_pattern, 1)))
+        rows = max(1, min(count, FLUSH_PATTERNS, CHUNK_BYTES // max(per_pattern, 1)))
         for name in ("positive", "negative"):
             group.create_dataset(
                 name,
-                shape=(self.count, *measurement_shape),
+                shape=(count, *measurement_shape),
                 dtype=np.float32,
                 chunks=(rows, *measurement_shape),
                 fillvalue=np.nan,
             )
-        self.completed = 0
-        self.pending: list[tuple[np.ndarray, np.ndarray]] = []
+        return cls(group)
 
     def append(self, positive, negative) -> None:
         if self.completed + len(self.pending) >= self.count:
@@ -153,13 +159,55 @@ class AcquisitionWriter:
         root["pattern_shape"] = np.asarray(pattern_shape, dtype=np.int64)
         for key, value in (attrs or {}).items():
             root[key] = value
-        self._main = _Series(self._file, packed_patterns, self.measurement_shape)
-        self.count = self._main.count
+        self._main = _Series.create(self._file, packed_patterns, self.measurement_shape)
         self._validation = None
         if validation_patterns is not None and len(validation_patterns):
             group = self._file.create_group("validation")
-            self._validation = _Series(group, validation_patterns, self.measurement_shape)
+            self._validation = _Series.create(group, validation_patterns, self.measurement_shape)
         self._last_flush = time.monotonic()
+
+    @classmethod
+    def reopen(cls, path: str | Path) -> "AcquisitionWriter":
+        """An existing acquisition file, to go on appending after its last completed pattern.
+
+        Rows past ``completed`` (written but never counted, as after a kill) are measured
+        again and overwritten, so a resumed scan has no gap and no duplicate.
+        """
+        import h5py
+
+        writer = cls.__new__(cls)
+        writer.path = Path(path)
+        try:
+            writer._file = h5py.File(writer.path, "r+")
+        except OSError as error:
+            raise DualpixError(
+                f"{writer.path}: cannot reopen it to resume ({error}); is another scan writing it?"
+            ) from None
+        try:
+            writer._main = _Series(writer._file)
+            group = writer._file.get("validation")
+            writer._validation = _Series(group) if group is not None else None
+        except (KeyError, TypeError, ValueError):
+            writer._file.close()
+            raise DualpixError(
+                f"{writer.path}: not a resumable dualpix scan (patterns or halves missing)"
+            ) from None
+        writer.measurement_shape = writer._main.group["positive"].shape[1:]
+        writer._last_flush = time.monotonic()
+        return writer
+
+    @property
+    def count(self) -> int:
+        return self._main.count
+
+    @property
+    def validation_count(self) -> int:
+        return self._validation.count if self._validation else 0
+
+    def packed_patterns(self, validation: bool = False) -> np.ndarray:
+        """The stored packed patterns: what a resumed scan shows (the file is the truth)."""
+        series = self._validation if validation else self._main
+        return series.group["patterns"][()] if series else np.zeros((0, 0), np.uint8)
 
     @property
     def completed(self) -> int:
@@ -211,40 +259,76 @@ class AcquisitionWriter:
         self.close()
 
 
+@dataclass(frozen=True)
+class Header:
+    """The required root attributes of an acquisition file, checked, and all the others."""
+
+    mode: str
+    pattern_shape: tuple[int, int]
+    seed: int
+    count: int
+    completed: int
+    validation: int
+    """held-out patterns planned (rows of ``validation/patterns``; 0 without the group)"""
+    attrs: dict
+
+
+def read_header(path: str | Path) -> Header:
+    """The checked root attributes alone: enough to plan a resumed scan, even of a file whose
+    first patterns were never completed."""
+    with _open(Path(path)) as handle:
+        return _header(Path(path), handle)
+
+
+def _open(path: Path):
+    import h5py
+
+    if not path.is_file():
+        raise DualpixError(f"{path}: no such file; check the path")
+    try:
+        return h5py.File(path, "r")
+    except OSError:
+        raise DualpixError(
+            f"{path}: not an HDF5 file (or damaged); give a dualpix scan file"
+        ) from None
+
+
+def _header(path: Path, handle) -> Header:
+    attrs = dict(handle.attrs)
+    fmt = _text(attrs.get("format"))
+    if fmt != FORMAT:
+        raise DualpixError(f"{path}: format attribute is {fmt!r}, expected {FORMAT!r}")
+    version = _integer(path, attrs, "version")
+    if version != VERSION:
+        raise DualpixError(f"{path}: format version {version} is not supported (only 1)")
+    mode = _text(attrs.get("mode"))
+    if mode not in MODES:
+        raise DualpixError(f"{path}: mode is {mode!r}; expected one of {', '.join(MODES)}")
+    kind = _text(attrs.get("pattern_kind"))
+    if kind != "bernoulli":
+        raise DualpixError(f"{path}: pattern_kind is {kind!r}; only 'bernoulli' is known")
+    seed = _integer(path, attrs, "seed")
+    count = _integer(path, attrs, "count")
+    completed = _integer(path, attrs, "completed")
+    shape = np.asarray(attrs.get("pattern_shape", []))
+    if shape.shape != (2,) or not np.issubdtype(shape.dtype, np.integer) or shape.min() < 1:
+        raise DualpixError(f"{path}: pattern_shape must be two positive integers [h, w]")
+    pattern_shape = (int(shape[0]), int(shape[1]))
+    group = handle.get("validation")
+    held_out = group.get("patterns") if hasattr(group, "get") else None
+    validation = len(held_out) if hasattr(held_out, "shape") and held_out.ndim == 2 else 0
+    return Header(mode, pattern_shape, seed, count, completed, validation, attrs)
+
+
 def read_acquisition(path: str | Path) -> Acquisition:
     """Open and validate an acquisition file; every problem is one DualpixError line."""
     import h5py
 
     path = Path(path)
-    if not path.is_file():
-        raise DualpixError(f"{path}: no such file; check the path")
-    try:
-        handle = h5py.File(path, "r")
-    except OSError:
-        raise DualpixError(
-            f"{path}: not an HDF5 file (or damaged); give a dualpix scan file"
-        ) from None
-    with handle:
-        attrs = dict(handle.attrs)
-        fmt = _text(attrs.get("format"))
-        if fmt != FORMAT:
-            raise DualpixError(f"{path}: format attribute is {fmt!r}, expected {FORMAT!r}")
-        version = _integer(path, attrs, "version")
-        if version != VERSION:
-            raise DualpixError(f"{path}: format version {version} is not supported (only 1)")
-        mode = _text(attrs.get("mode"))
-        if mode not in MODES:
-            raise DualpixError(f"{path}: mode is {mode!r}; expected one of {', '.join(MODES)}")
-        kind = _text(attrs.get("pattern_kind"))
-        if kind != "bernoulli":
-            raise DualpixError(f"{path}: pattern_kind is {kind!r}; only 'bernoulli' is known")
-        seed = _integer(path, attrs, "seed")
-        count = _integer(path, attrs, "count")
-        completed = _integer(path, attrs, "completed")
-        shape = np.asarray(attrs.get("pattern_shape", []))
-        if shape.shape != (2,) or not np.issubdtype(shape.dtype, np.integer) or shape.min() < 1:
-            raise DualpixError(f"{path}: pattern_shape must be two positive integers [h, w]")
-        pattern_shape = (int(shape[0]), int(shape[1]))
+    with _open(path) as handle:
+        header = _header(path, handle)
+        mode, pattern_shape, completed = header.mode, header.pattern_shape, header.completed
+        count, seed, attrs = header.count, header.seed, header.attrs
         if completed < 1:
             raise DualpixError(f"{path}: no pattern completed yet; finish or resume the scan")
         if completed > count:

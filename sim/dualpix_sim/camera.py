@@ -9,9 +9,11 @@ import re
 
 import numpy as np
 
+from dualpix_sim.display import DISPLAY_FIELDS, DisplayModel, VirtualDisplay, take_display
 from dualpix_sim.photodiode import (
     PhotodiodeModel,
     SimUrlError,
+    frame_clock,
     noise_generator,
     parse_number,
     parse_query,
@@ -27,11 +29,19 @@ REALISTIC_CAMERA = PhotodiodeModel(dark=0.02, ambient=0.005, photons=4000.0, rea
 class SimCamera:
     """Camera images of a simulated scene under whatever the screen displays."""
 
-    def __init__(self, scene, screen, model: PhotodiodeModel, seed: int = 0):
+    def __init__(
+        self,
+        scene,
+        screen,
+        model: PhotodiodeModel,
+        seed: int = 0,
+        display: VirtualDisplay | None = None,
+    ):
         self.scene = scene
         self.screen = screen
         self.model = model
         self.seed = seed
+        self.display = display or VirtualDisplay(DisplayModel(), seed)
         self.shape = tuple(scene.camera_shape) + ((scene.channels,) if scene.channels > 1 else ())
         flood = np.ones(scene.projector_shape[0] * scene.projector_shape[1])
         brightest = max(float(scene.render(flood, channel=c).max()) for c in range(scene.channels))
@@ -39,10 +49,12 @@ class SimCamera:
         self.full_scale = model.full_scale or (1.25 * peak if model.bits and peak > 0 else 0.0)
         if model.bits and self.full_scale == 0:
             self.full_scale = 1.0
+        self.saturation_level = model.saturation_level(self.full_scale)
 
     def measure(self, pattern_index: int, half: str) -> np.ndarray:
         """The camera image (H, W) or (H, W, 3) for the displayed frame, float32."""
         cells = self.screen.placement.cell_means(self.screen.read_frame()).ravel()
+        cells = self.display.observe(*frame_clock(self.screen), cells)
         light = np.stack(
             [self.scene.render(cells, channel=c) for c in range(self.scene.channels)], axis=-1
         )
@@ -78,7 +90,9 @@ def open_sim_camera(query: str, screen) -> SimCamera:
     if colour not in ("0", "1"):
         raise SimUrlError(f"camera://sim colour={colour!r} must be 0 or 1")
     model, seed = take_model(params, "camera://sim", REALISTIC_CAMERA)
-    reject_unknown(params, "camera://sim", ("scene", "camera", "blur", "interreflection", "colour"))
+    display = take_display(params, "camera://sim", parse_number, seed)
+    own = ("scene", "camera", "blur", "interreflection", "colour", *DISPLAY_FIELDS)
+    reject_unknown(params, "camera://sim", own)
     try:
         scene = make_scene(
             name,
@@ -90,7 +104,7 @@ def open_sim_camera(query: str, screen) -> SimCamera:
         )
     except ValueError as error:
         raise SimUrlError(f"camera://sim: {error}") from None
-    return SimCamera(scene, screen, model, seed)
+    return SimCamera(scene, screen, model, seed, display)
 
 
 def _size(text: str) -> tuple[int, int]:

@@ -11,6 +11,7 @@ from urllib.parse import unquote
 
 import numpy as np
 
+from dualpix_sim.display import DISPLAY_FIELDS, DisplayModel, VirtualDisplay, take_display
 from dualpix_sim.scenes import fit_to_region, load_scene
 
 HALVES = {"positive": 0, "negative": 1, "dark": 2, "flood": 3}
@@ -64,6 +65,12 @@ class PhotodiodeModel:
     def noisy(self) -> bool:
         return self.photons > 0 or self.read > 0
 
+    def saturation_level(self, full_scale: float) -> float:
+        """The highest reading the ADC gives (clipped light reads this); 0 without an ADC."""
+        if full_scale <= 0:
+            return 0.0
+        return full_scale - (full_scale / 2**self.bits if self.bits > 0 else 0.0)
+
 
 def noise_generator(
     model: PhotodiodeModel, seed: int, pattern_index: int, half: str
@@ -84,10 +91,18 @@ class SimPhotodiode:
 
     channels = 1
 
-    def __init__(self, scene: np.ndarray, screen, model: PhotodiodeModel, seed: int = 0):
+    def __init__(
+        self,
+        scene: np.ndarray,
+        screen,
+        model: PhotodiodeModel,
+        seed: int = 0,
+        display: VirtualDisplay | None = None,
+    ):
         self.screen = screen
         self.model = model
         self.seed = seed
+        self.display = display or VirtualDisplay(DisplayModel(), seed)
         placement = screen.placement
         frame = np.zeros(placement.frame_shape)
         x, y, width, height = placement.region
@@ -98,6 +113,7 @@ class SimPhotodiode:
         brightest = model.gain * (flood_light + model.ambient) + model.dark
         automatic = 1.25 * brightest if brightest > 0 else 1.0
         self.full_scale = model.full_scale or (automatic if model.bits else 0.0)
+        self.saturation_level = model.saturation_level(self.full_scale)
 
     def ground_truth(self) -> dict[str, np.ndarray]:
         """What a perfect reconstruction returns: mean reflectance per pattern pixel."""
@@ -108,6 +124,7 @@ class SimPhotodiode:
         # an elementwise product and sum, not BLAS: BLAS threads contend with the GL driver's
         frame = self.screen.read_frame()
         light = float(np.multiply(frame, self._reflectance).sum()) * self._per_cell
+        light = self.display.observe(*frame_clock(self.screen), light)
         rng = noise_generator(self.model, self.seed, pattern_index, half)
         return float(self.model.reading(light, self.full_scale, rng))
 
@@ -123,8 +140,14 @@ def open_sim_photodiode(query: str, screen) -> SimPhotodiode:
     params = parse_query(query)
     scene = params.pop("scene", "camera")
     model, seed = take_model(params, "sim://", PhotodiodeModel.realistic())
-    reject_unknown(params, "sim://", ("scene",))
-    return SimPhotodiode(load_scene(scene), screen, model, seed)
+    display = take_display(params, "sim://", parse_number, seed)
+    reject_unknown(params, "sim://", ("scene", *DISPLAY_FIELDS))
+    return SimPhotodiode(load_scene(scene), screen, model, seed, display)
+
+
+def frame_clock(screen) -> tuple[int, float]:
+    """The screen's frame number and draw time, for the virtual display (0 where it has none)."""
+    return getattr(screen, "frames_shown", 0), getattr(screen, "shown_at", 0.0)
 
 
 def take_model(

@@ -1,0 +1,131 @@
+"""Resuming: a scan killed or stopped mid-way, then resumed, equals an uninterrupted one."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+from dualpix.cli import main
+
+SENSOR = "sim://?scene=camera&noise=realistic&seed=3"
+PLAN = ["--size", "8", "--patterns", "300", "--validation", "10", "--seed", "2"]
+DATASETS = (
+    "patterns",
+    "positive",
+    "negative",
+    "dark",
+    "flood",
+    "ground_truth/image",
+    "validation/patterns",
+    "validation/positive",
+    "validation/negative",
+)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The same scan, never interrupted."""
+    path = tmp_path_factory.mktemp("reference") / "whole.h5"
+    argv = ["scan", "single-pixel", "--sensor", SENSOR, *PLAN, "--out", str(path), "--quiet"]
+    assert main(argv) == 0
+    return path
+
+
+def _start_throttled_scan(path):
+    """A scan whose virtual projector shows 200 frames/s: 300 patterns take about 3 s."""
+    argv = ["scan", "single-pixel", "--sensor", f"{SENSOR}&fps=200", *PLAN, "--out", str(path)]
+    child = subprocess.Popen(
+        [sys.executable, "-m", "dualpix", *argv, "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 60
+    while _completed(path) < 64:
+        assert child.poll() is None, child.communicate()
+        assert time.monotonic() < deadline, "the scan never wrote its first batch"
+        time.sleep(0.02)
+    return child
+
+
+def _completed(path) -> int:
+    """Peek at a file that another process is writing (HDF5's lock would refuse a reader)."""
+    try:
+        with h5py.File(path, "r", locking=False) as handle:
+            return int(handle.attrs["completed"])
+    except (OSError, KeyError):
+        return 0
+
+
+def _resume(path, capsys) -> dict:
+    argv = ["scan", "single-pixel", "--sensor", SENSOR, "--out", str(path), "--resume"]
+    assert main([*argv, "--json"]) == 0
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def _assert_same_data(path, reference):
+    with h5py.File(path, "r") as got, h5py.File(reference, "r") as want:
+        for name in DATASETS:
+            np.testing.assert_array_equal(got[name][()], want[name][()], err_msg=name)
+        assert got.attrs["completed"] == 300 and got["validation"].attrs["completed"] == 10
+
+
+def test_scan_killed_mid_way_resumes_without_gap_or_duplicate(tmp_path, reference, capsys):
+    path = tmp_path / "killed.h5"
+    child = _start_throttled_scan(path)
+    os.kill(child.pid, signal.SIGKILL)
+    child.wait()
+    done = _completed(path)
+    assert 64 <= done < 300
+    report = _resume(path, capsys)
+    assert report["resumed_from"] == done
+    assert report["measured"] == 300 and report["validation"] == 10
+    _assert_same_data(path, reference)
+
+
+def test_ctrl_c_leaves_a_resumable_file(tmp_path, reference, capsys):
+    path = tmp_path / "stopped.h5"
+    child = _start_throttled_scan(path)
+    child.send_signal(signal.SIGINT)
+    out, err = child.communicate(timeout=30)
+    assert child.returncode == 130, err
+    assert out.startswith("interrupted: ") and "Traceback" not in err
+    stopped = int(out.split()[1].split("/")[0])
+    assert _completed(path) == stopped and 64 <= stopped < 300
+    assert _resume(path, capsys)["resumed_from"] == stopped
+    _assert_same_data(path, reference)
+
+
+def test_resuming_a_finished_scan_measures_nothing(reference, tmp_path, capsys):
+    path = tmp_path / "copy.h5"
+    path.write_bytes(reference.read_bytes())
+    report = _resume(path, capsys)
+    assert report["resumed_from"] == 310 and report["measured"] == 300
+    _assert_same_data(path, reference)
+
+
+@pytest.mark.parametrize(
+    ("extra", "expected"),
+    [
+        (["--size", "16", "--patterns", "300"], "holds 300 patterns of 8x8"),
+        (["--overwrite"], "contradict"),
+        (["--seed", "4"], "needs --size"),
+    ],
+)
+def test_resume_refuses_what_does_not_match_the_file(reference, extra, expected, capsys):
+    argv = ["scan", "single-pixel", "--out", str(reference), "--resume", *extra]
+    assert main(argv) == 2
+    assert expected in capsys.readouterr().err
+
+
+def test_resume_names_a_missing_file_and_the_wrong_mode(reference, tmp_path, capsys):
+    assert main(["scan", "single-pixel", "--out", str(tmp_path / "x.h5"), "--resume"]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["scan", "transport", "--out", str(reference), "--resume"]) == 2
+    assert "is a single-pixel scan" in capsys.readouterr().err
