@@ -73,7 +73,7 @@ SCAN = "scan single-pixel --size 8 --ratio 0.5 --out {tmp}/s.h5 --sensor"
         (f"{SCAN} sim:// --ratio nan", "--ratio nan is impossible"),
         (f"{SCAN} sim:// --size 8x", "must be N or WIDTHxHEIGHT"),
         (f"{SCAN} sim:// --seed -1", "--seed -1"),
-        (f"{SCAN} sim:// --projector window:0", "not available"),
+        (f"{SCAN} sim:// --projector beamer", "not available"),
         (f"{SCAN} sim:// --out {{tmp}}/missing/dir/s.h5", "cannot create"),
         (f"{SCAN} sim:// --out {{scan}}", "already exists"),
     ],

@@ -54,3 +54,41 @@ def test_misuse_and_bad_specs_are_reported():
     for spec in ("window:0x", "offscreen:0x10", "beamer"):
         with pytest.raises(DualpixError):
             open_projector(spec)
+
+
+def test_align_outlines_the_region_where_patterns_will_land(tmp_path, capsys):
+    import json
+
+    from PIL import Image
+
+    from dualpix.cli import main
+
+    out = tmp_path / "align.png"
+    argv = ["align", "--projector", "offscreen:100x80", "--size", "8", "--region", "10,0,60,80"]
+    assert main([*argv, "--seconds", "0", "--out", str(out), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report == {"region": [12, 12, 56, 56], "cell": 7, "frame": [100, 80]}
+    frame = np.asarray(Image.open(out)) > 0
+    assert frame[12:19, 12:68].all() and frame[61:68, 12:68].all() and not frame[20:30, 20:30].any()
+    assert not frame[:12].any() and not frame[:, :12].any()
+
+
+def test_scan_region_is_stored_and_bad_regions_are_refused(tmp_path, capsys):
+    import h5py
+
+    from dualpix.cli import main
+
+    out = tmp_path / "s.h5"
+    argv = ["scan", "single-pixel", "--sensor", "sim://", "--size", "4", "--patterns", "3"]
+    assert (
+        main([*argv, "--projector", "offscreen:64x48", "--region", "8,8,20,20", "--out", str(out)])
+        == 0
+    )
+    with h5py.File(out) as handle:
+        assert list(handle.attrs["region"]) == [8, 8, 20, 20] and handle.attrs["cell"] == 5
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main([*argv, "--region", "1,2,3", "--out", str(tmp_path / "x.h5")])
+    assert "X,Y,WIDTH,HEIGHT" in capsys.readouterr().err
+    assert main([*argv, "--region", "60,0,8,8", "--out", str(tmp_path / "y.h5")]) == 2
+    assert "does not fit" in capsys.readouterr().err

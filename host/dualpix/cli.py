@@ -27,6 +27,17 @@ def _grid_size(text: str) -> tuple[int, int]:
     return height, width
 
 
+def _region(text: str) -> tuple[int, int, int, int]:
+    """``X,Y,W,H`` in projector pixels: the bounds the pattern grid is centred in."""
+    match = re.fullmatch(r"(\d+),(\d+),(\d+),(\d+)", text)
+    if match is None or min(int(v) for v in match.groups()[2:]) < 1:
+        raise argparse.ArgumentTypeError(
+            f"region {text!r} must be X,Y,WIDTH,HEIGHT in projector pixels, e.g. 0,0,1024,768"
+        )
+    x, y, width, height = (int(v) for v in match.groups())
+    return x, y, width, height
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="dualpix", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -47,7 +58,10 @@ def _build_parser() -> argparse.ArgumentParser:
     transport = modes.add_parser("transport", help="one camera image per frame")
     transport.add_argument("--camera", help="camera URL, e.g. camera://sim")
     for parser_ in (single, transport):
-        parser_.add_argument("--projector", help="offscreen[:WxH] (default offscreen)")
+        parser_.add_argument(
+            "--projector", help="offscreen[:WxH] or window:MONITOR (default offscreen)"
+        )
+        parser_.add_argument("--region", type=_region, help="X,Y,W,H: where the grid goes")
         parser_.add_argument("--size", type=_grid_size, help="grid N or WxH")
         amount = parser_.add_mutually_exclusive_group()
         amount.add_argument("--ratio", type=float, help="patterns as a fraction of the pixels")
@@ -111,6 +125,14 @@ def _build_parser() -> argparse.ArgumentParser:
     check.add_argument("scan_file", type=Path)
     check.add_argument("--json", action="store_true", help="one JSON object as the last line")
 
+    align = commands.add_parser("align", help="outline the pattern region on the projector")
+    align.add_argument("--projector", default="offscreen", help="offscreen[:WxH], window:MONITOR")
+    align.add_argument("--size", type=_grid_size, required=True, help="grid N or WxH")
+    align.add_argument("--region", type=_region, help="X,Y,W,H: where the grid goes")
+    align.add_argument("--seconds", type=float, help="how long to show it (default: Ctrl-C)")
+    align.add_argument("--out", type=Path, help="also save the frame shown as an image")
+    align.add_argument("--json", action="store_true", help="one JSON object as the last line")
+
     sim = commands.add_parser("sim", help="simulated devices")
     sim_commands = sim.add_subparsers(dest="sim_command", required=True, parser_class=_Parser)
     serve = sim_commands.add_parser(
@@ -162,6 +184,7 @@ def _scan(args) -> dict:
         progress=not (args.quiet or args.json),
         overwrite=args.overwrite,
         resume=args.resume,
+        region=args.region,
     )
     plan = summary.plan
     state = "interrupted" if summary.interrupted else "done"
@@ -340,6 +363,19 @@ def _write_images(outs: list[Path], image, what: str) -> dict:
     return {"out": [str(o) for o in outs], "shape": list(image.shape)}
 
 
+def _align(args) -> dict:
+    from dualpix.align import run_align
+
+    report = run_align(args.projector, args.size, args.region, args.seconds, args.out)
+    x, y, width, height = report["region"]
+    print(
+        f"region {width}x{height}+{x}+{y} of {report['frame'][0]}x{report['frame'][1]}, "
+        f"{report['cell']} projector pixels per pattern pixel",
+        file=sys.stderr if args.json else sys.stdout,
+    )
+    return report
+
+
 def _sim(args) -> dict:
     from dualpix_sim.board import serve_main
     from dualpix_sim.faults import FaultSpecError
@@ -355,6 +391,7 @@ def _sim(args) -> dict:
 
 _COMMANDS = {
     "sim": _sim,
+    "align": _align,
     "demo": _demo,
     "scan": _scan,
     "reconstruct": _reconstruct,

@@ -1,16 +1,21 @@
 """Projectors: draw a pattern grid into its region of the projector frame with moderngl.
 
-``offscreen`` renders through EGL with no display (tests and the simulator); frames are drawn
-exactly as a window projector would draw them: the grid uploaded as a texture and sampled with
-nearest filtering into the region, so each pattern pixel is a whole block of projector pixels.
+Every projector draws the same way: the 0/1 grid uploaded as a texture and sampled with nearest
+filtering into the region, so each pattern pixel is a whole block of projector pixels, mapped
+through the black and white levels and the display's gamma into a frame buffer that can be read
+back. ``offscreen`` stops there (EGL, no display: tests and the simulator); ``window:MONITOR``
+(:mod:`dualpix.window`) then puts the frame on a fullscreen window in the chosen colour channel.
 """
 
 import re
 import time
+from dataclasses import dataclass
+from urllib.parse import parse_qsl
 
 import numpy as np
 
 from dualpix.errors import DualpixError
+from dualpix.frametiming import FrameTimer
 from dualpix.patterns import Placement
 
 _VERTEX = """
@@ -25,51 +30,108 @@ void main() {
 _FRAGMENT = """
 #version 330
 uniform sampler2D grid;
+uniform float black;
+uniform float white;
+uniform float inverse_gamma;
 in vec2 uv;
 out vec4 colour;
 void main() {
-    colour = vec4(texture(grid, uv).rrr, 1.0);
+    float level = mix(black, white, texture(grid, uv).r);
+    colour = vec4(vec3(pow(level, inverse_gamma)), 1.0);
 }
 """
 AUTO_CELL = 2
+CHANNELS = {
+    "white": (1.0, 1.0, 1.0),
+    "r": (1.0, 0.0, 0.0),
+    "g": (0.0, 1.0, 0.0),
+    "b": (0.0, 0.0, 1.0),
+}
 
 
-class OffscreenProjector:
-    """A projector without a display: an EGL framebuffer that can be read back.
+@dataclass(frozen=True)
+class ProjectorSettings:
+    """How a 0/1 frame becomes light: levels in linear light, the display's gamma, the colour
+    channel lit (the paper scans colour as three channel scans), and an optional simulated
+    display clock for displays without vsync (Xvfb, the dummy driver)."""
+
+    black: float = 0.0
+    white: float = 1.0
+    gamma: float = 1.0
+    channel: str = "white"
+    clock: float = 0.0
+    """Hz of a simulated vsync that paces a window's frames; 0: the display's own"""
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.black < self.white <= 1.0):
+            raise DualpixError(
+                f"projector levels black={self.black} white={self.white}: need "
+                "0 <= black < white <= 1"
+            )
+        if not (0.1 <= self.gamma <= 10.0):
+            raise DualpixError(f"projector gamma={self.gamma} must be 0.1..10 (a display: ~2.2)")
+        if self.channel not in CHANNELS:
+            raise DualpixError(
+                f"projector channel={self.channel!r} is unknown; use {', '.join(CHANNELS)}"
+            )
+        if not (0.0 <= self.clock <= 10000.0):
+            raise DualpixError(f"projector clock={self.clock} must be 0..10000 Hz")
+
+    @classmethod
+    def from_query(cls, query: str, spec: str) -> "ProjectorSettings":
+        """``black=…&white=…&gamma=…&channel=r|g|b|white&clock=HZ`` from a projector spec."""
+        given: dict = {}
+        for key, value in parse_qsl(query, keep_blank_values=True):
+            if key == "channel":
+                given[key] = value
+            elif key in ("black", "white", "gamma", "clock"):
+                try:
+                    given[key] = float(value)
+                except ValueError:
+                    raise DualpixError(
+                        f"projector {spec!r}: {key}={value!r} is not a number"
+                    ) from None
+            else:
+                raise DualpixError(
+                    f"projector {spec!r}: option {key!r} is unknown; "
+                    "use black, white, gamma, channel, clock"
+                )
+        return cls(**given)
+
+
+class Projector:
+    """The drawing shared by every projector; subclasses open a context and present frames.
 
     With no ``frame_shape`` the frame is sized when a grid is placed: ``AUTO_CELL`` projector
     pixels per pattern pixel, the region filling the frame, so simulated scans of any size run
     fast while still exercising the nearest-neighbour upscaling.
     """
 
-    def __init__(self, frame_shape: tuple[int, int] | None = None, publish=None):
+    def __init__(self, ctx, frame_shape, settings: ProjectorSettings, publish=None):
         import moderngl
 
         # optional hook, called with the projector after each frame is drawn (a virtual
         # board's screen publisher reads the frame from there)
         self.publish = publish
-
+        self.settings = settings
         self.frame_shape = tuple(frame_shape) if frame_shape else None
-        try:
-            self._ctx = moderngl.create_standalone_context(backend="egl")
-        except Exception as error:  # moderngl raises plain Exception when EGL is missing
-            raise DualpixError(
-                f"cannot open an EGL context for the offscreen projector ({error}); "
-                "install Mesa's EGL (Debian: libegl1 libgl1-mesa-dri)"
-            ) from None
+        self._ctx = ctx
         self._moderngl = moderngl
         self._fbo = None
-        program = self._ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
+        program = ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
+        program["black"].value = settings.black
+        program["white"].value = settings.white
+        program["inverse_gamma"].value = 1.0 / settings.gamma
         corners = np.array([0, 0, 1, 0, 0, 1, 1, 1], dtype="f4")
-        self._quad = self._ctx.vertex_array(
-            program, [(self._ctx.buffer(corners.tobytes()), "2f", "corner")]
-        )
+        self._corners = ctx.buffer(corners.tobytes())
+        self._quad = ctx.vertex_array(program, [(self._corners, "2f", "corner")])
         self._texture = None
         self.placement: Placement | None = None
         self.frames_shown = 0
         self.shown_at = 0.0
-        """``time.perf_counter()`` when the last frame was drawn (a simulated display's latency
+        """``time.perf_counter()`` when the last frame was shown (a simulated display's latency
         counts from there)"""
+        self.timer = FrameTimer()
 
     def place(
         self, grid_shape: tuple[int, int], region: tuple[int, int, int, int] | None = None
@@ -83,9 +145,8 @@ class OffscreenProjector:
         bounds = region or (0, 0, width, height)
         self.placement = Placement.within(self.frame_shape, grid_shape, bounds)
         if self._fbo is None:
-            height, width = self.frame_shape
-            self._fbo = self._ctx.simple_framebuffer((width, height), components=1)
-            self._fbo.use()
+            frame = self._ctx.texture((width, height), 1, dtype="f1")
+            self._fbo = self._ctx.framebuffer(color_attachments=[frame])
         if self._texture is not None:
             self._texture.release()
         self._texture = self._ctx.texture((gw, gh), 1, dtype="f1")
@@ -101,30 +162,42 @@ class OffscreenProjector:
             raise DualpixError(
                 f"pattern grid {grid.shape} does not match the placed {self.placement.grid_shape}"
             )
+        self._do_show(grid)
+
+    def _do_show(self, grid: np.ndarray) -> None:
         self._texture.write(np.ascontiguousarray(grid * 255, dtype=np.uint8).tobytes())
         self._texture.use(0)
-        self._fbo.clear(0.0, 0.0, 0.0, 1.0)
+        self._clear()
         x, y, width, height = self.placement.region
         self._fbo.viewport = (x, self.frame_shape[0] - y - height, width, height)
         self._quad.render(self._moderngl.TRIANGLE_STRIP)
         self._shown()
 
+    def blank(self) -> None:
+        """All projector pixels off (a dark frame: the black level outside the region too)."""
+        self._require_placement()
+        self._clear()
+        self._shown()
+
+    def _clear(self) -> None:
+        self._fbo.use()
+        self._fbo.clear(0.0, 0.0, 0.0, 1.0)
+
     def _shown(self) -> None:
-        """Count the frame, note when it was drawn, and hand it to the publish hook."""
-        self._ctx.finish()
+        """Present the frame, count it, time it, and hand it to the publish hook."""
+        ready = time.perf_counter()
+        self._do_present()
         self.frames_shown += 1
         self.shown_at = time.perf_counter()
+        self.timer.tick(ready, self.shown_at)
         if self.publish is not None:
             self.publish(self)
 
-    def blank(self) -> None:
-        """All projector pixels off (a dark frame)."""
-        self._require_placement()
-        self._fbo.clear(0.0, 0.0, 0.0, 1.0)
-        self._shown()
+    def _do_present(self) -> None:
+        self._ctx.finish()
 
     def read_frame(self) -> np.ndarray:
-        """The displayed frame as float32 in [0, 1], row 0 at the top."""
+        """The frame as float32 in [0, 1] (the values sent to the display), row 0 at the top."""
         self._require_placement()
         height, width = self.frame_shape
         self._fbo.viewport = (0, 0, width, height)
@@ -138,24 +211,48 @@ class OffscreenProjector:
     def close(self) -> None:
         self._ctx.release()
 
-    def __enter__(self) -> "OffscreenProjector":
+    def __enter__(self) -> "Projector":
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
 
-def open_projector(spec: str) -> OffscreenProjector:
-    """A projector from its CLI spec: ``offscreen`` (frame fitted to the grid) or
-    ``offscreen:WIDTHxHEIGHT`` (a fixed frame, the grid centred in whole pixels)."""
-    match = re.fullmatch(r"offscreen(?::(\d+)x(\d+))?", spec)
+class OffscreenProjector(Projector):
+    """A projector without a display: an EGL framebuffer that can be read back."""
+
+    def __init__(self, frame_shape=None, publish=None, settings: ProjectorSettings | None = None):
+        import moderngl
+
+        try:
+            ctx = moderngl.create_standalone_context(backend="egl")
+        except Exception as error:  # moderngl raises plain Exception when EGL is missing
+            raise DualpixError(
+                f"cannot open an EGL context for the offscreen projector ({error}); "
+                "install Mesa's EGL (Debian: libegl1 libgl1-mesa-dri)"
+            ) from None
+        super().__init__(ctx, frame_shape, settings or ProjectorSettings(), publish)
+
+
+def open_projector(spec: str) -> Projector:
+    """A projector from its CLI spec: ``offscreen`` (frame fitted to the grid),
+    ``offscreen:WIDTHxHEIGHT`` (a fixed frame) or ``window:MONITOR`` (index or name), each
+    optionally followed by ``?black=…&white=…&gamma=…&channel=…&clock=…``."""
+    target, _, query = spec.partition("?")
+    if target.startswith("window:"):
+        from dualpix.window import WindowProjector
+
+        return WindowProjector(target[len("window:") :], ProjectorSettings.from_query(query, spec))
+    match = re.fullmatch(r"offscreen(?::(\d+)x(\d+))?", target)
     if match is None:
         raise DualpixError(
-            f"projector {spec!r} is not available; use offscreen or offscreen:WIDTHxHEIGHT"
+            f"projector {spec!r} is not available; use offscreen, offscreen:WIDTHxHEIGHT "
+            "or window:MONITOR"
         )
+    settings = ProjectorSettings.from_query(query, spec)
     if match.group(1) is None:
-        return OffscreenProjector()
+        return OffscreenProjector(settings=settings)
     width, height = int(match.group(1)), int(match.group(2))
     if not (1 <= width <= 8192 and 1 <= height <= 8192):
         raise DualpixError(f"projector size {width}x{height} must be 1..8192 on each side")
-    return OffscreenProjector((height, width))
+    return OffscreenProjector((height, width), settings=settings)

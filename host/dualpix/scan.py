@@ -62,6 +62,8 @@ class ScanOptions:
     """replace an existing ``out``"""
     resume: bool = False
     """go on with the file ``out`` where it stopped"""
+    region: tuple[int, int, int, int] | None = None
+    """bounds (x, y, width, height in projector pixels) the grid is centred in"""
 
     def __post_init__(self) -> None:
         if self.resume and self.overwrite:
@@ -120,6 +122,9 @@ class _Setup:
     url: str
     projector_spec: str
     region: tuple[int, int, int, int] | None
+    """the bounds to place the grid in"""
+    stored_region: tuple[int, int, int, int] | None = None
+    """where the file being resumed had it: the placement must come out the same"""
 
 
 def _setup(mode: str, plan, url, projector_spec, out: Path, options: ScanOptions) -> _Setup:
@@ -131,7 +136,7 @@ def _setup(mode: str, plan, url, projector_spec, out: Path, options: ScanOptions
             raise DualpixError("a new scan needs a plan; give --size and --patterns or --ratio")
         if url is None:
             raise DualpixError(f"a new {mode} scan needs --{_DEVICE[mode]} URL")
-        return _Setup(plan, url, projector_spec or "offscreen", None)
+        return _Setup(plan, url, projector_spec or "offscreen", options.region)
     if not out.exists():
         raise DualpixError(f"--resume: {out} does not exist; start the scan without --resume")
     header = read_header(out)
@@ -145,11 +150,13 @@ def _setup(mode: str, plan, url, projector_spec, out: Path, options: ScanOptions
         )
     attrs = header.attrs
     region = attrs.get("region")
+    region = tuple(int(v) for v in region) if region is not None else None
     return _Setup(
         stored,
         url or _attribute_text(attrs, "sensor", out),
         projector_spec or _attribute_text(attrs, "projector", out),
-        tuple(int(v) for v in region) if region is not None else None,
+        options.region or region,
+        region,
     )
 
 
@@ -180,10 +187,11 @@ def _scan(mode, plan, url, projector_spec, out: Path, options: ScanOptions) -> S
     started = time.perf_counter()
     with open_projector(setup.projector_spec) as projector:
         placement = projector.place(plan.grid_shape, setup.region)
-        if setup.region is not None and placement.region != setup.region:
+        if setup.stored_region not in (None, placement.region):
             raise DualpixError(
                 f"--resume: {setup.projector_spec} places the grid at {placement.region}, "
-                f"not at the file's {setup.region}; resume with the scan's own --projector"
+                f"not at the file's {setup.stored_region}; resume with the scan's own "
+                "--projector and --region"
             )
         opener = open_sensor if mode == "single-pixel" else open_camera
         sensor = opener(setup.url, projector)
