@@ -133,6 +133,9 @@ def _build_parser() -> argparse.ArgumentParser:
     align.add_argument("--out", type=Path, help="also save the frame shown as an image")
     align.add_argument("--json", action="store_true", help="one JSON object as the last line")
 
+    devices = commands.add_parser("devices", help="list serial, HID, monitor, camera devices")
+    devices.add_argument("--json", action="store_true", help="one JSON object as the last line")
+
     sim = commands.add_parser("sim", help="simulated devices")
     sim_commands = sim.add_subparsers(dest="sim_command", required=True, parser_class=_Parser)
     serve = sim_commands.add_parser(
@@ -376,6 +379,15 @@ def _align(args) -> dict:
     return report
 
 
+def _devices(args) -> dict:
+    from dualpix.devices import format_devices, list_devices
+
+    found = list_devices()
+    if not args.json:
+        print(format_devices(found))
+    return found
+
+
 def _sim(args) -> dict:
     from dualpix_sim.board import serve_main
     from dualpix_sim.faults import FaultSpecError
@@ -392,6 +404,7 @@ def _sim(args) -> dict:
 _COMMANDS = {
     "sim": _sim,
     "align": _align,
+    "devices": _devices,
     "demo": _demo,
     "scan": _scan,
     "reconstruct": _reconstruct,
