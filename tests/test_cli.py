@@ -25,7 +25,7 @@ def test_scan_then_reconstruct_to_every_image_type(tmp_path, capsys):
     report = _json_tail(capsys)
     assert report["measured"] == report["planned"] == 300 and report["resumed_from"] == 0
     outs = [tmp_path / name for name in ("x.npy", "x.tiff", "x.png")]
-    command = ["reconstruct", str(scan), "--basis", "haar", "--json"]
+    command = ["reconstruct", str(scan), "--solver", "romp", "--basis", "haar", "--json"]
     assert main([*command, *(f"--out={o}" for o in outs)]) == 0
     report = _json_tail(capsys)
     assert report["patterns"] == 300 and report["sparsity"] == 60
@@ -42,6 +42,23 @@ def test_omp_and_identity_options_reach_the_solver(small_scan, tmp_path, capsys)
     report = _json_tail(capsys)
     assert report["iterations"] == [40] and report["sparsity"] == 40
     assert np.count_nonzero(np.load(out)) == 40
+
+
+def test_channel_pass_files_reconstruct_to_one_colour_image(small_scan, tmp_path, capsys):
+    out = tmp_path / "colour.npy"
+    files = [str(small_scan)] * 3
+    assert main(["reconstruct", *files, "--out", str(out), "--json"]) == 0
+    report = _json_tail(capsys)
+    assert report["solver"] == "tv" and report["sparsity"] is None
+    image = np.load(out)
+    assert image.shape == (64, 64, 3)
+    np.testing.assert_allclose(image[..., 2], image[..., 0], atol=1e-6)
+
+
+def test_options_of_other_solvers_are_refused_in_one_line(small_scan, tmp_path, capsys):
+    out = str(tmp_path / "x.npy")
+    assert main(["reconstruct", str(small_scan), "--out", out, "--basis", "db8"]) == 2
+    assert "tv uses pixels" in capsys.readouterr().err
 
 
 def test_demo_writes_pictures_and_reports_quality(tmp_path, capsys):
@@ -65,7 +82,7 @@ SCAN = "scan single-pixel --size 8 --ratio 0.5 --out {tmp}/s.h5 --sensor"
         ("reconstruct {scan} --out x.png --basis dct", "unknown basis"),
         ("reconstruct {scan} --out x.png --solver omp --group-cap 3", "--group-cap applies"),
         ("reconstruct {notes} --out x.png", "not an HDF5 file"),
-        ("reconstruct {odd} --out x.png", "even image sides"),
+        ("reconstruct {odd} --out x.png --solver romp", "even image sides"),
         (f"{SCAN} usb://x", "unknown scheme"),
         (f"{SCAN} sim://camera", "after '?'"),
         (f"{SCAN} sim://?scene=moon", "neither a file nor a built-in"),

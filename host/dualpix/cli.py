@@ -79,7 +79,12 @@ def _build_parser() -> argparse.ArgumentParser:
     rec = commands.add_parser(
         "reconstruct", help="image (single-pixel) or light transport (transport) from a scan"
     )
-    rec.add_argument("scan_file", type=Path)
+    rec.add_argument(
+        "scan_file",
+        type=Path,
+        nargs="+",
+        help="a scan; single-pixel: several are the channel passes (R G B) of one colour image",
+    )
     rec.add_argument(
         "--out",
         type=Path,
@@ -87,10 +92,13 @@ def _build_parser() -> argparse.ArgumentParser:
         required=True,
         help="single-pixel: .png, .tiff or .npy (repeatable); transport: .npz",
     )
-    rec.add_argument("--solver", default="romp", help="romp (default) or omp")
+    rec.add_argument(
+        "--solver",
+        help="single-pixel: tv (default), fista, romp, omp; transport: romp (default), omp",
+    )
     rec.add_argument(
         "--basis",
-        help="single-pixel: db8 (default), haar, identity; transport: identity "
+        help="single-pixel romp/omp/fista: db8 (default), haar, identity; transport: identity "
         "(default, Eq. 8), db8 (Eq. 9), haar",
     )
     rec.add_argument("--level", type=int, help="wavelet levels (default: at least 3)")
@@ -233,11 +241,13 @@ def _reconstruct(args) -> dict:
     started = time.perf_counter()
     from dualpix.store import read_acquisition
 
-    acquisition = read_acquisition(args.scan_file)
-    if acquisition.mode == "transport":
-        report = _reconstruct_transport(args, acquisition)
+    acquisitions = [read_acquisition(path) for path in args.scan_file]
+    if any(acquisition.mode == "transport" for acquisition in acquisitions):
+        if len(acquisitions) > 1:
+            raise DualpixError("a transport reconstruction takes one scan file")
+        report = _reconstruct_transport(args, acquisitions[0])
     else:
-        report = _reconstruct_image(args, acquisition)
+        report = _reconstruct_image(args, acquisitions)
     report["seconds"] = round(time.perf_counter() - started, 3)
     if not args.json:
         print(f"{report.pop('summary')}: {report['seconds']:.2f} s -> {', '.join(report['out'])}")
@@ -246,7 +256,7 @@ def _reconstruct(args) -> dict:
     return report
 
 
-def _reconstruct_image(args, acquisition) -> dict:
+def _reconstruct_image(args, acquisitions) -> dict:
     from dualpix.images import IMAGE_SUFFIXES, save_image
     from dualpix.reconstruct import SinglePixelSettings, reconstruct_single_pixel
 
@@ -258,20 +268,25 @@ def _reconstruct_image(args, acquisition) -> dict:
     if args.pool is not None or args.workers is not None:
         raise DualpixError("--pool and --workers apply to transport scans only")
     settings = SinglePixelSettings(
-        solver=args.solver,
-        basis=args.basis or "db8",
+        solver=args.solver or "tv",
+        basis=args.basis,
         level=args.level,
         sparsity=args.sparsity,
         group_cap=args.group_cap,
         max_iterations=args.max_iterations,
         tol=args.tol,
     )
-    result = reconstruct_single_pixel(acquisition, settings)
+    result = reconstruct_single_pixel(acquisitions, settings)
     for out in args.out:
         save_image(out, result.image)
+    method = settings.solver
+    if result.sparsity is not None:
+        method = f"{result.sparsity} terms, {method}"
+    if settings.solver != "tv":
+        method = f"{method}/{settings.wavelet}"
     return {
-        "summary": f"{result.patterns_used} patterns, {result.sparsity} terms, "
-        f"{settings.solver}/{settings.basis}",
+        "summary": f"{result.patterns_used} patterns, {method}",
+        "solver": settings.solver,
         "out": [str(o) for o in args.out],
         "patterns": result.patterns_used,
         "sparsity": result.sparsity,
@@ -290,10 +305,12 @@ def _reconstruct_transport(args, acquisition) -> dict:
         raise DualpixError("--level and --tol apply to single-pixel scans only")
     given = {
         name: getattr(args, name)
-        for name in ("basis", "sparsity", "group_cap", "max_iterations", "pool", "workers")
+        for name in (
+            "solver", "basis", "sparsity", "group_cap", "max_iterations", "pool", "workers"
+        )
         if getattr(args, name) is not None
     }
-    settings = TransportSettings(solver=args.solver, **given)
+    settings = TransportSettings(**given)
     from dualpix.progress import ProgressBar
 
     with ProgressBar("reconstruct", not (args.quiet or args.json)) as progress:

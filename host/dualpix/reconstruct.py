@@ -1,12 +1,21 @@
-"""Single-pixel reconstruction: solve y₊ − y₋ = S Ψᵀ x̂ for a sparse x̂ and return x = Ψᵀ x̂.
+"""Single-pixel reconstruction: the image x with y₊ − y₋ = S x, from one scan or several.
 
-Defaults follow the paper's Fig. 7: ROMP in the Daubechies-8 basis with k/5 nonzeros, and
-the pursuit stops earlier once it fits the measurements to their own noise level. ROMP's
-group cap defaults to 1/20 of the budget (about 20 iterations): measured on the 128x128 camera
-image at 10-50 % sampling it matches OMP's quality within a fraction of a dB at a tenth of its
-iterations; the paper's cap of 15 is for transport pixels, whose budget is 150.
+Every solver also uses what the ±1 rows cannot see: the flood sum y₊ + y₋ of each pattern is
+1ᵀx plus twice the dark level, so its mean over all patterns (less twice the dark reading where
+one was taken) measures the image's sum to within σ/√k. Solvers:
+
+- ``tv`` (default): minimal total variation, non-negative, exact sum (``solvers.tv``);
+  measured the best on natural images at every sampling ratio (benchmarks/quality.py).
+- ``romp`` / ``omp``: the paper's greedy pursuits in a wavelet basis (Fig. 7: DB8, k/5 terms),
+  stopping once they fit the measurements to their own noise level. ROMP's group cap defaults
+  to 1/20 of the budget (about 20 iterations; the paper's 15 is for transport pixels).
+- ``fista``: l1 in a wavelet basis with λ from the noise level (``solvers.fista``).
+
+Several files are the channel passes of one colour scan (R, G, B); channels measured with the
+same patterns are solved jointly (one vectorial TV keeps their edges aligned).
 """
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,34 +24,47 @@ from dualpix.errors import DualpixError
 from dualpix.noise import differential_noise
 from dualpix.operators import BASES, MeasurementOperator, PatternOperator, make_basis
 from dualpix.solvers import omp, romp
+from dualpix.solvers.fista import fista
+from dualpix.solvers.steps import bernoulli_norm_bound
+from dualpix.solvers.tv import total_variation
 from dualpix.store import Acquisition
 
-SOLVERS = ("romp", "omp")
+SOLVERS = ("tv", "fista", "romp", "omp")
+WAVELET_SOLVERS = ("fista", "romp", "omp")
+DEFAULT_BASIS = "db8"
+TV_NOISE_SHARE = 0.8
+"""TV fits to this share of the noise's norm: the best of 0.5-1.5 on shot-noisy 64x64 camera
+scans at 10 and 40 % (1.0 over-smooths by 1.1-1.6 dB)"""
 
 
 @dataclass(frozen=True)
 class SinglePixelSettings:
-    solver: str = "romp"
-    basis: str = "db8"
+    solver: str = "tv"
+    basis: str | None = None
+    """romp, omp, fista: the sparsity basis; None means db8"""
     level: int | None = None
     """wavelet decomposition levels; None means the basis' default"""
     sparsity: int | None = None
-    """nonzeros allowed; None means k/5 (the paper's Fig. 7)"""
+    """romp, omp: nonzeros allowed; None means k/5 (the paper's Fig. 7)"""
     group_cap: int | None = None
-    """ROMP atoms per iteration; None means ceil(sparsity / 20)"""
+    """romp: atoms per iteration; None means ceil(sparsity / 20)"""
     max_iterations: int | None = None
     tol: float | None = None
-    """stop once ||y - A x̂|| <= tol ||y||; None: at the noise level the scan itself shows"""
+    """relative residual ||y − S x|| / ||y|| the solution may leave; None: the scan's noise"""
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
             raise DualpixError(f"unknown solver {self.solver!r}; use one of {', '.join(SOLVERS)}")
-        if self.basis not in BASES:
+        if self.basis is not None and self.basis not in BASES:
             raise DualpixError(f"unknown basis {self.basis!r}; use one of {', '.join(BASES)}")
         for name in ("sparsity", "group_cap", "max_iterations", "level"):
             value = getattr(self, name)
             if value is not None and value < 1:
                 raise DualpixError(f"--{name.replace('_', '-')} must be at least 1, not {value}")
+        if self.solver not in WAVELET_SOLVERS and (self.basis or self.level):
+            raise DualpixError("--basis and --level apply to romp, omp and fista; tv uses pixels")
+        if self.solver not in ("romp", "omp") and self.sparsity is not None:
+            raise DualpixError("--sparsity applies to --solver romp and omp only")
         if self.solver != "romp" and self.group_cap is not None:
             raise DualpixError("--group-cap applies to --solver romp only")
         if self.basis == "identity" and self.level is not None:
@@ -50,46 +72,154 @@ class SinglePixelSettings:
         if self.tol is not None and not (0.0 <= self.tol < 1.0):
             raise DualpixError(f"--tol {self.tol} must be in [0, 1)")
 
+    @property
+    def wavelet(self) -> str:
+        return self.basis or DEFAULT_BASIS
+
 
 @dataclass(frozen=True)
 class SinglePixelResult:
     image: np.ndarray
     """x itself, float32, (h, w) or (h, w, channels), in the units in which y₊ − y₋ = S x"""
     patterns_used: int
-    sparsity: int
+    sparsity: int | None
     iterations: list[int]
     stopped: list[str]
 
 
-def reconstruct_single_pixel(
-    acquisition: Acquisition, settings: SinglePixelSettings = SinglePixelSettings()
-) -> SinglePixelResult:
-    """Reconstruct every channel of a single-pixel acquisition."""
-    if acquisition.mode != "single-pixel":
-        raise DualpixError(
-            f"{acquisition.path}: mode is {acquisition.mode!r}; only single-pixel scans reconstruct"
+@dataclass(frozen=True)
+class Channels:
+    """What the solvers need from one or more scans taken with the same patterns."""
+
+    signs: np.ndarray
+    """(k, n) ±1, float32"""
+    differential: np.ndarray
+    """(k, channels) y₊ − y₋"""
+    noise: np.ndarray
+    """(channels,) σ of each differential value"""
+    total: np.ndarray
+    """(channels,) Σx: the mean flood sum less twice the dark level"""
+
+    @classmethod
+    def from_acquisition(cls, acquisition: Acquisition) -> "Channels":
+        if acquisition.mode != "single-pixel":
+            raise DualpixError(
+                f"{acquisition.path}: mode is {acquisition.mode!r}; "
+                "only single-pixel scans reconstruct to an image"
+            )
+        y = acquisition.differential()
+        if y.ndim > 2:
+            raise DualpixError(f"{acquisition.path}: single-pixel halves must be (k,) or (k, c)")
+        k = len(y)
+        flood = (acquisition.positive.astype(np.float64) + acquisition.negative).reshape(k, -1)
+        total = flood.mean(axis=0)
+        if acquisition.dark is not None:
+            total = total - 2.0 * np.asarray(acquisition.dark, np.float64).reshape(-1)
+        noise = differential_noise(acquisition.positive, acquisition.negative).reshape(-1)
+        return cls(acquisition.signs(np.float32), y.reshape(k, -1), noise, total)
+
+    def join(self, other: "Channels") -> "Channels":
+        return Channels(
+            self.signs,
+            np.hstack([self.differential, other.differential]),
+            np.concatenate([self.noise, other.noise]),
+            np.concatenate([self.total, other.total]),
         )
-    y = acquisition.differential()
-    if y.ndim > 2:
-        raise DualpixError(f"{acquisition.path}: single-pixel halves must be (k,) or (k, c)")
-    y = y.reshape(len(y), -1)
-    k = len(y)
-    sparsity = settings.sparsity or max(1, k // 5)
-    group_cap = settings.group_cap or -(-sparsity // 20)
-    basis = make_basis(settings.basis, acquisition.pattern_shape, settings.level)
-    A = MeasurementOperator(PatternOperator(acquisition.signs(np.float32)), basis).dense
-    noise = differential_noise(acquisition.positive, acquisition.negative).reshape(-1)
-    channels, iterations, stopped = [], [], []
-    for c in range(y.shape[1]):
-        tol = settings.tol
-        if tol is None:
-            tol = min(np.sqrt(k) * noise[c] / max(np.linalg.norm(y[:, c]), 1e-300), 0.999)
-        if settings.solver == "romp":
-            result = romp(A, y[:, c], sparsity, group_cap, settings.max_iterations, tol)
+
+    def residual_norms(self, tol: float | None, share: float = 1.0) -> np.ndarray:
+        """The residual each channel may leave: tol ||y||, or by default ``share`` √k σ (its
+        noise's expected norm)."""
+        if tol is not None:
+            return tol * np.linalg.norm(self.differential, axis=0)
+        return share * np.sqrt(len(self.differential)) * self.noise
+
+
+def reconstruct_single_pixel(
+    acquisitions: Acquisition | Sequence[Acquisition],
+    settings: SinglePixelSettings = SinglePixelSettings(),
+) -> SinglePixelResult:
+    """Reconstruct every channel of one scan, or of the channel passes of a colour scan."""
+    if isinstance(acquisitions, Acquisition):
+        acquisitions = [acquisitions]
+    shape = acquisitions[0].pattern_shape
+    for acquisition in acquisitions[1:]:
+        if acquisition.pattern_shape != shape:
+            raise DualpixError(
+                f"{acquisition.path}: pattern grid {acquisition.pattern_shape} differs from "
+                f"{acquisitions[0].path}'s {shape}; channel passes must share the grid"
+            )
+    groups = _same_patterns([Channels.from_acquisition(a) for a in acquisitions])
+    images, iterations, stopped, sparsity = [], [], [], None
+    for channels in groups:
+        if settings.solver == "tv":
+            solved = total_variation(
+                channels.signs,
+                channels.differential,
+                shape,
+                channels.total,
+                channels.residual_norms(settings.tol, TV_NOISE_SHARE),
+                settings.max_iterations or 300,
+            )
+            images.append(solved.image)
+            iterations += [solved.iterations] * solved.image.shape[-1]
+            stopped += [solved.stopped] * solved.image.shape[-1]
+            continue
+        basis = make_basis(settings.wavelet, shape, settings.level)
+        for c in range(channels.differential.shape[1]):
+            coefficients, count, reason, sparsity = _wavelet_solve(channels, c, basis, settings)
+            images.append(basis.adjoint(coefficients).reshape(*shape, 1))
+            iterations.append(count)
+            stopped.append(reason)
+    image = np.concatenate(images, axis=-1)
+    if image.shape[-1] == 1:
+        image = image[..., 0]
+    patterns = min(len(channels.signs) for channels in groups)
+    return SinglePixelResult(image.astype(np.float32), patterns, sparsity, iterations, stopped)
+
+
+def _same_patterns(channel_sets: list[Channels]) -> list[Channels]:
+    """Join the channels of scans that used identical patterns, keeping the files' order."""
+    groups: list[Channels] = []
+    for channels in channel_sets:
+        last = groups[-1] if groups else None
+        if last is not None and np.array_equal(last.signs, channels.signs):
+            groups[-1] = last.join(channels)
         else:
-            result = omp(A, y[:, c], sparsity, settings.max_iterations, tol)
-        channels.append(basis.adjoint(result.coefficients).reshape(acquisition.pattern_shape))
-        iterations.append(result.iterations)
-        stopped.append(result.stopped)
-    image = np.stack(channels, axis=-1) if len(channels) > 1 else channels[0]
-    return SinglePixelResult(image.astype(np.float32), k, sparsity, iterations, stopped)
+            groups.append(channels)
+    return groups
+
+
+def _wavelet_solve(channels: Channels, c: int, basis, settings: SinglePixelSettings):
+    """One channel by a wavelet-domain solver, the sum entering as one more measurement row.
+
+    The sum's row is Ψ applied to the all-ones image, weighted like the pattern rows: measured
+    on 64x64 camera scans, weighting it √k (its noise is σ/√k) gains nothing for ROMP and costs
+    FISTA 5 dB, its step shrinking with the row's norm.
+    """
+    signs, y = channels.signs, channels.differential[:, c]
+    k, n = signs.shape
+    sum_row = basis.analyze_rows(np.ones((1, n), np.float32))[0]
+    values = np.append(y, channels.total[c]).astype(np.float32)
+    allowed = float(channels.residual_norms(settings.tol)[c])
+    if settings.solver == "fista":
+        patterns = PatternOperator(signs)
+
+        def forward(x):
+            return np.append(patterns.forward(basis.adjoint(x)), sum_row @ x)
+
+        def adjoint(r):
+            return basis.forward(patterns.adjoint(r[:-1])) + r[-1] * sum_row
+
+        lipschitz = bernoulli_norm_bound(k, n) ** 2 + float(sum_row @ sum_row)
+        noise = allowed / np.sqrt(k)
+        solved = fista(forward, adjoint, lipschitz, values, noise, settings.max_iterations or 500)
+        return solved.coefficients, solved.iterations, solved.stopped, None
+    A = np.vstack([MeasurementOperator(PatternOperator(signs), basis).dense, sum_row])
+    sparsity = settings.sparsity or max(1, k // 5)
+    tol = min(allowed / max(np.linalg.norm(values), 1e-300), 0.999)
+    if settings.solver == "romp":
+        group_cap = settings.group_cap or -(-sparsity // 20)
+        solved = romp(A, values, sparsity, group_cap, settings.max_iterations, tol)
+    else:
+        solved = omp(A, values, sparsity, settings.max_iterations, tol)
+    return solved.coefficients, solved.iterations, solved.stopped, sparsity

@@ -139,10 +139,11 @@ def open_sim_photodiode(query: str, screen) -> SimPhotodiode:
     """A simulated photodiode from the query of a ``sim://?scene=...&noise=...`` URL."""
     params = parse_query(query)
     scene = params.pop("scene", "camera")
+    channel = params.pop("channel", None)
     model, seed = take_model(params, "sim://", PhotodiodeModel.realistic())
     display = take_display(params, "sim://", parse_number, seed)
-    reject_unknown(params, "sim://", ("scene", *DISPLAY_FIELDS))
-    return SimPhotodiode(load_scene(scene), screen, model, seed, display)
+    reject_unknown(params, "sim://", ("scene", "channel", *DISPLAY_FIELDS))
+    return SimPhotodiode(load_scene(scene, channel), screen, model, seed, display)
 
 
 def frame_clock(screen) -> tuple[int, float]:

@@ -11,8 +11,18 @@ class SceneError(ValueError):
     """A scene that cannot be loaded; the message says which and what to do instead."""
 
 
-def load_scene(name_or_path: str) -> np.ndarray:
-    """A grey reflectance image as float64 in [0, 1]: a built-in name or an image file path."""
+CHANNELS = ("r", "g", "b")
+
+
+def load_scene(name_or_path: str, channel: str | None = None) -> np.ndarray:
+    """A reflectance image as float64 in [0, 1]: a built-in name or an image file path.
+
+    Grey by default; ``channel`` (r, g or b) takes one colour plane instead, which is what a
+    photodiode sees when the projector shows only that channel (the built-in scenes are grey,
+    so every plane of them is the grey image).
+    """
+    if channel is not None and channel not in CHANNELS:
+        raise SceneError(f"channel={channel!r} is unknown; use channel=r, g or b")
     if name_or_path in BUILTIN_SCENES:
         import pywt.data
 
@@ -32,6 +42,9 @@ def load_scene(name_or_path: str) -> np.ndarray:
                 return np.clip(np.asarray(picture, dtype=np.float64), 0.0, 1.0)
             if picture.mode.startswith("I;16"):
                 return np.asarray(picture, dtype=np.float64) / 65535.0
+            if channel is not None:
+                plane = np.asarray(picture.convert("RGB"))[..., CHANNELS.index(channel)]
+                return plane.astype(np.float64) / 255.0
             return np.asarray(picture.convert("L"), dtype=np.float64) / 255.0
     except (UnidentifiedImageError, OSError):
         raise SceneError(f"scene {path} is not a readable image; use PNG, TIFF or JPEG") from None
