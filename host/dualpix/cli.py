@@ -73,6 +73,12 @@ def _build_parser() -> argparse.ArgumentParser:
         parser_.add_argument(
             "--resume", action="store_true", help="continue --out where it stopped"
         )
+        parser_.add_argument("--repeats", type=int, help="readings per half, averaged")
+        parser_.add_argument("--wait", type=float, help="ms from showing a frame to measuring")
+        parser_.add_argument("--preview", type=int, help="reconstruct every N patterns to a PNG")
+        parser_.add_argument("--preview-out", type=Path, help="preview PNG (OUT.preview.png)")
+        parser_.add_argument("--config", type=Path, help="scan settings in TOML; flags win")
+        parser_.set_defaults(options_parser=parser_)
         parser_.add_argument("--quiet", action="store_true", help="no progress bar")
         parser_.add_argument("--json", action="store_true", help="one JSON object, last line")
 
@@ -182,7 +188,9 @@ def _demo(args) -> dict:
 
 def _scan(args) -> dict:
     from dualpix.scan import scan_single_pixel, scan_transport
+    from dualpix.scanconfig import apply_scan_config
 
+    apply_scan_config(args.options_parser, args)
     if args.mode == "single-pixel":
         run, url = scan_single_pixel, args.sensor
     else:
@@ -196,6 +204,10 @@ def _scan(args) -> dict:
         overwrite=args.overwrite,
         resume=args.resume,
         region=args.region,
+        repeats=1 if args.repeats is None else args.repeats,
+        wait=(args.wait or 0.0) / 1000.0,  # milliseconds on the command line
+        preview=args.preview or 0,
+        preview_out=args.preview_out,
     )
     plan = summary.plan
     state = "interrupted" if summary.interrupted else "done"
@@ -206,6 +218,8 @@ def _scan(args) -> dict:
         + f" in {summary.seconds:.1f} s -> {summary.path}",
         file=sys.stderr if args.json else sys.stdout,
     )
+    for warning in summary.loop.warnings:
+        print(f"dualpix: warning: {warning}", file=sys.stderr)
     return {
         "out": str(summary.path),
         "measured": summary.measured,
@@ -214,6 +228,11 @@ def _scan(args) -> dict:
         "resumed_from": summary.resumed_from,
         "seconds": round(summary.seconds, 3),
         "interrupted": summary.interrupted,
+        "saturated": summary.loop.saturated,
+        "suspect": summary.loop.suspect,
+        "dropped": summary.frames.dropped,
+        "frames": summary.frames.as_dict(),
+        "warnings": summary.loop.warnings,
     }
 
 

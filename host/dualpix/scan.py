@@ -10,10 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
+from dualpix.acquire import Acquisition, LoopReport
 from dualpix.cameras import open_camera
 from dualpix.errors import DualpixError
-from dualpix.interrupts import stop_on_signals
-from dualpix.patterns import bernoulli_signs, halves, pack_signs, unpack_signs
+from dualpix.frametiming import FrameStats
+from dualpix.patterns import bernoulli_signs, pack_signs
+from dualpix.preview import Preview
+from dualpix.progress import ProgressBar
 from dualpix.projector import open_projector
 from dualpix.sensors import open_sensor
 from dualpix.store import AcquisitionWriter, read_header
@@ -64,10 +67,24 @@ class ScanOptions:
     """go on with the file ``out`` where it stopped"""
     region: tuple[int, int, int, int] | None = None
     """bounds (x, y, width, height in projector pixels) the grid is centred in"""
+    repeats: int = 1
+    """readings per half, averaged"""
+    wait: float = 0.0
+    """seconds between showing a frame and measuring it (software synchronisation)"""
+    preview: int = 0
+    """reconstruct the scan so far every this many patterns (0: never)"""
+    preview_out: Path | None = None
+    """the preview image; default ``out`` with ``.preview.png``"""
 
     def __post_init__(self) -> None:
         if self.resume and self.overwrite:
             raise DualpixError("--resume and --overwrite contradict each other; choose one")
+        if not (1 <= self.repeats <= 1000):
+            raise DualpixError(f"--repeats {self.repeats} must be 1..1000")
+        if not (0.0 <= self.wait <= 10.0):
+            raise DualpixError(f"--wait {self.wait * 1e3:g} ms must be 0..10000 ms")
+        if self.preview < 0:
+            raise DualpixError(f"--preview {self.preview} must be 0 (off) or a pattern count")
 
 
 @dataclass(frozen=True)
@@ -80,6 +97,8 @@ class ScanSummary:
     resumed_from: int
     """patterns (scan, then held-out) already measured when this run began"""
     plan: ScanPlan
+    loop: LoopReport
+    frames: FrameStats
 
 
 def scan_single_pixel(
@@ -199,19 +218,27 @@ def _scan(mode, plan, url, projector_spec, out: Path, options: ScanOptions) -> S
             if options.resume:
                 writer = AcquisitionWriter.reopen(out)
             else:
-                writer = _create(mode, plan, setup, placement, projector, sensor, out)
-            with writer:
+                writer = _create(mode, plan, setup, placement, projector, sensor, out, options)
+            with writer, ProgressBar("scan", options.progress) as bar:
                 resumed_from = writer.completed + writer.validation_completed
-                interrupted = _measure_patterns(writer, plan.grid_shape, projector, sensor, options)
+                preview = None
+                if options.preview:
+                    preview_out = options.preview_out or out.with_suffix(".preview.png")
+                    preview = Preview(preview_out, options.preview)
+                loop = Acquisition(writer, plan.grid_shape, projector, sensor, options, preview)
+                report = loop.run(bar)
                 writer.flush()
                 measured, validated = writer.completed, writer.validation_completed
         finally:
             sensor.close()
+        frames = projector.timer.stats()
     seconds = time.perf_counter() - started
-    return ScanSummary(out, measured, validated, seconds, interrupted, resumed_from, plan)
+    return ScanSummary(
+        out, measured, validated, seconds, report.interrupted, resumed_from, plan, report, frames
+    )
 
 
-def _create(mode, plan: ScanPlan, setup: _Setup, placement, projector, sensor, out: Path):
+def _create(mode, plan: ScanPlan, setup: _Setup, placement, projector, sensor, out, options):
     """Measure dark and flood, then create the file with everything known before the
     patterns: attributes, all patterns, dark, flood and the simulator's ground truth."""
     attrs = {
@@ -219,11 +246,15 @@ def _create(mode, plan: ScanPlan, setup: _Setup, placement, projector, sensor, o
         "projector": setup.projector_spec,
         "region": np.asarray(placement.region, dtype=np.int64),
         "cell": placement.cell,
+        "repeats": options.repeats,
+        "wait_ms": options.wait * 1e3,
         **{f"sensor_{k}": v for k, v in sensor.describe().items()},
     }
     projector.blank()
+    time.sleep(options.wait)
     dark = np.asarray(sensor.measure(0, "dark"), dtype=np.float32)
     projector.show(np.ones(plan.grid_shape, dtype=np.uint8))
+    time.sleep(options.wait)
     flood = np.asarray(sensor.measure(0, "flood"), dtype=np.float32)
     signs = bernoulli_signs(plan.seed, plan.grid_shape, plan.count)
     held_out = bernoulli_signs(plan.seed, plan.grid_shape, plan.validation, plan.count)
@@ -243,43 +274,3 @@ def _create(mode, plan: ScanPlan, setup: _Setup, placement, projector, sensor, o
     for name, value in (truth() if truth is not None else {}).items():
         writer.write_dataset(f"ground_truth/{name}", value.astype(np.float32))
     return writer
-
-
-def _measure_patterns(writer, grid_shape, projector, sensor, options: ScanOptions) -> bool:
-    """The acquisition loop from where the file stands; returns True if it was stopped."""
-    from dualpix.progress import ProgressBar
-
-    pixels = grid_shape[0] * grid_shape[1]
-    work = [
-        (writer.append, 0, writer.completed, writer.packed_patterns()),
-        (
-            writer.append_validation,
-            writer.count,
-            writer.validation_completed,
-            writer.packed_patterns(validation=True),
-        ),
-    ]
-    total = writer.count + writer.validation_count
-    with ProgressBar("scan", options.progress) as bar, stop_on_signals() as stop:
-        try:
-            for record, first, done, packed in work:
-                for offset, row in enumerate(_rows(packed, done, pixels), start=done):
-                    if stop.requested:
-                        return True
-                    positive, negative = halves(row, grid_shape)
-                    projector.show(positive)
-                    up = sensor.measure(first + offset, "positive")
-                    projector.show(negative)
-                    down = sensor.measure(first + offset, "negative")
-                    record(up, down)
-                    bar(first + offset + 1, total)
-        except KeyboardInterrupt:
-            return True
-    return stop.requested
-
-
-def _rows(packed: np.ndarray, start: int, pixels: int, block: int = 256):
-    """The ±1 patterns from row ``start`` on, unpacked a block at a time (not all at once:
-    a large scan's signs would take k·n bytes)."""
-    for first in range(start, len(packed), block):
-        yield from unpack_signs(packed[first : first + block], pixels, np.int8)

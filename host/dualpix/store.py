@@ -204,6 +204,24 @@ class AcquisitionWriter:
     def validation_count(self) -> int:
         return self._validation.count if self._validation else 0
 
+    def snapshot(self) -> Acquisition:
+        """The completed scan patterns as written so far (a preview reconstructs these)."""
+        series, m = self._main, self._main.completed
+        attrs = dict(self._file.attrs)
+        shape = tuple(int(v) for v in attrs["pattern_shape"])
+        return Acquisition(
+            path=self.path,
+            mode=_text(attrs["mode"]),
+            pattern_shape=shape,
+            seed=int(attrs["seed"]),
+            count=self.count,
+            completed=m,
+            patterns=series.group["patterns"][:m],
+            positive=series.group["positive"][:m],
+            negative=series.group["negative"][:m],
+            attrs=attrs,
+        )
+
     def packed_patterns(self, validation: bool = False) -> np.ndarray:
         """The stored packed patterns: what a resumed scan shows (the file is the truth)."""
         series = self._validation if validation else self._main
@@ -246,6 +264,10 @@ class AcquisitionWriter:
         """An extra dataset such as ``dark``, ``flood`` or ``ground_truth/image``."""
         self._file.create_dataset(name, data=data)
         self._file.flush()
+
+    def read_dataset(self, name: str) -> np.ndarray | None:
+        """An extra dataset as stored, or None."""
+        return self._file[name][()] if name in self._file else None
 
     def close(self) -> None:
         if self._file.id.valid:

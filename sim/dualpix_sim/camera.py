@@ -12,6 +12,7 @@ import numpy as np
 from dualpix_sim.display import DISPLAY_FIELDS, DisplayModel, VirtualDisplay, take_display
 from dualpix_sim.photodiode import (
     PhotodiodeModel,
+    RepeatCounter,
     SimUrlError,
     frame_clock,
     noise_generator,
@@ -42,6 +43,7 @@ class SimCamera:
         self.model = model
         self.seed = seed
         self.display = display or VirtualDisplay(DisplayModel(), seed)
+        self._repeat = RepeatCounter()
         self.shape = tuple(scene.camera_shape) + ((scene.channels,) if scene.channels > 1 else ())
         flood = np.ones(scene.projector_shape[0] * scene.projector_shape[1])
         brightest = max(float(scene.render(flood, channel=c).max()) for c in range(scene.channels))
@@ -58,7 +60,8 @@ class SimCamera:
         light = np.stack(
             [self.scene.render(cells, channel=c) for c in range(self.scene.channels)], axis=-1
         )
-        rng = noise_generator(self.model, self.seed, pattern_index, half)
+        repeat = self._repeat(pattern_index, half)
+        rng = noise_generator(self.model, self.seed, pattern_index, half, repeat)
         image = self.model.reading(light, self.full_scale, rng)
         return image.reshape(self.shape).astype(np.float32)
 

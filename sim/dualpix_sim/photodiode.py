@@ -73,13 +73,30 @@ class PhotodiodeModel:
 
 
 def noise_generator(
-    model: PhotodiodeModel, seed: int, pattern_index: int, half: str
+    model: PhotodiodeModel, seed: int, pattern_index: int, half: str, repeat: int = 0
 ) -> np.random.Generator | None:
     """The generator for one reading: keyed by (seed, pattern, half) so any re-measurement
-    of the same frame, in a resumed scan or another run, draws the very same noise."""
+    of the same frame, in a resumed scan or another run, draws the very same noise; readings
+    repeated back to back (``--repeats``) add their repeat number to the key."""
     if not model.noisy:
         return None
-    return np.random.default_rng([seed, pattern_index, HALVES[half]])
+    key = [seed, pattern_index, HALVES[half]] + ([repeat] if repeat else [])
+    return np.random.default_rng(key)
+
+
+class RepeatCounter:
+    """Numbers back-to-back readings of the same (pattern, half): 0, 1, 2, … so repeated
+    readings get fresh noise and the first one the noise of an unrepeated scan."""
+
+    def __init__(self) -> None:
+        self._last = None
+        self._count = 0
+
+    def __call__(self, pattern_index: int, half: str) -> int:
+        key = (pattern_index, half)
+        self._count = self._count + 1 if key == self._last else 0
+        self._last = key
+        return self._count
 
 
 class SimPhotodiode:
@@ -98,11 +115,15 @@ class SimPhotodiode:
         model: PhotodiodeModel,
         seed: int = 0,
         display: VirtualDisplay | None = None,
+        repeats: bool = False,
     ):
+        """``repeats``: number back-to-back readings of one frame (the scan's ``--repeats``);
+        off for the virtual board, whose retries must read exactly what the first try did."""
         self.screen = screen
         self.model = model
         self.seed = seed
         self.display = display or VirtualDisplay(DisplayModel(), seed)
+        self._repeat = RepeatCounter() if repeats else None
         placement = screen.placement
         frame = np.zeros(placement.frame_shape)
         x, y, width, height = placement.region
@@ -125,7 +146,8 @@ class SimPhotodiode:
         frame = self.screen.read_frame()
         light = float(np.multiply(frame, self._reflectance).sum()) * self._per_cell
         light = self.display.observe(*frame_clock(self.screen), light)
-        rng = noise_generator(self.model, self.seed, pattern_index, half)
+        repeat = self._repeat(pattern_index, half) if self._repeat else 0
+        rng = noise_generator(self.model, self.seed, pattern_index, half, repeat)
         return float(self.model.reading(light, self.full_scale, rng))
 
     def describe(self) -> dict:
@@ -143,7 +165,7 @@ def open_sim_photodiode(query: str, screen) -> SimPhotodiode:
     model, seed = take_model(params, "sim://", PhotodiodeModel.realistic())
     display = take_display(params, "sim://", parse_number, seed)
     reject_unknown(params, "sim://", ("scene", "channel", *DISPLAY_FIELDS))
-    return SimPhotodiode(load_scene(scene, channel), screen, model, seed, display)
+    return SimPhotodiode(load_scene(scene, channel), screen, model, seed, display, repeats=True)
 
 
 def frame_clock(screen) -> tuple[int, float]:
