@@ -19,6 +19,8 @@ flood signal (and by 6 σ)"""
 DRIFT_WINDOW = 64
 DRIFT_FRACTION = 0.01
 """the running mean over 64 patterns may move by 1 % of the flood signal (and 4 σ of a mean)"""
+FLAT_FRACTION = 1e-3
+"""flood − dark below this share of flood + dark means the projector's light never arrived"""
 WARMUP = 8
 """patterns before anything is flagged: the noise level is estimated from the data first"""
 
@@ -31,6 +33,12 @@ class FloodCheck:
         self.signal = abs(float(np.sum(flood, dtype=np.float64) - np.sum(dark, dtype=np.float64)))
         self.suspect: list[int] = []
         self.warnings: list[str] = []
+        if self.signal <= FLAT_FRACTION * abs(self.reference):
+            self.warnings.append(
+                "flood: the flood reading is no brighter than the dark one, so the sensor does "
+                "not see the projector or read the frames before they appeared; aim it at the "
+                "region, or raise --wait (dualpix calibrate)"
+            )
         self._window: deque[float] = deque(maxlen=DRIFT_WINDOW)
         self._previous = None
         self._squares = 0.0

@@ -147,6 +147,15 @@ def _build_parser() -> argparse.ArgumentParser:
     align.add_argument("--out", type=Path, help="also save the frame shown as an image")
     align.add_argument("--json", action="store_true", help="one JSON object as the last line")
 
+    calibrate = commands.add_parser("calibrate", help="measure display latency and settle time")
+    calibrate.add_argument("--sensor", required=True, help="sensor URL, e.g. serial:///dev/ttyACM0")
+    calibrate.add_argument("--projector", default="offscreen", help="offscreen[:WxH], window:M")
+    calibrate.add_argument("--size", type=_grid_size, default=(8, 8), help="grid N or WxH")
+    calibrate.add_argument("--region", type=_region, help="X,Y,W,H: where the grid goes")
+    calibrate.add_argument("--flashes", type=int, default=5, help="black-to-white flashes")
+    calibrate.add_argument("--window", type=float, default=500.0, help="ms timed per flash")
+    calibrate.add_argument("--json", action="store_true", help="one JSON object as the last line")
+
     devices = commands.add_parser("devices", help="list serial, HID, monitor, camera devices")
     devices.add_argument("--json", action="store_true", help="one JSON object as the last line")
 
@@ -325,7 +334,13 @@ def _reconstruct_transport(args, acquisition) -> dict:
     given = {
         name: getattr(args, name)
         for name in (
-            "solver", "basis", "sparsity", "group_cap", "max_iterations", "pool", "workers"
+            "solver",
+            "basis",
+            "sparsity",
+            "group_cap",
+            "max_iterations",
+            "pool",
+            "workers",
         )
         if getattr(args, name) is not None
     }
@@ -415,6 +430,20 @@ def _align(args) -> dict:
     return report
 
 
+def _calibrate(args) -> dict:
+    from dualpix.calibrate import calibrate
+
+    result = calibrate(
+        args.sensor, args.projector, args.size, args.region, args.flashes, args.window
+    )
+    print(
+        f"latency {result.latency_ms:.1f} ms, settle {result.settle_ms:.1f} ms over "
+        f"{result.flashes} flashes: scan with --wait {result.wait_ms:g}",
+        file=sys.stderr if args.json else sys.stdout,
+    )
+    return result.as_dict()
+
+
 def _devices(args) -> dict:
     from dualpix.devices import format_devices, list_devices
 
@@ -441,6 +470,7 @@ _COMMANDS = {
     "sim": _sim,
     "align": _align,
     "devices": _devices,
+    "calibrate": _calibrate,
     "demo": _demo,
     "scan": _scan,
     "reconstruct": _reconstruct,
