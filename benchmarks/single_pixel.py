@@ -3,8 +3,8 @@
 128x128 ``camera`` image (floats in [0, 1], centre-cropped square, resized with anti-aliasing),
 noise-free Bernoulli measurements at several sampling ratios, sparsity k/5 (the paper's Fig. 7).
 Compared on the same measurements:
-  - ``dualpix reconstruct`` as a whole command (start-up, imports, file reading and operator
-    set-up included), default settings: ROMP in DB8;
+  - ``dualpix reconstruct --solver romp`` as a whole command (start-up, imports, file reading
+    and operator set-up included): the paper's ROMP in DB8;
   - dualpix OMP (the API call, operator set-up included);
   - scikit-learn ``orthogonal_mp`` on the same dense A (only the solver call is timed);
   - the best k/5-term DB8 approximation of the true image (an oracle, not a method).
@@ -22,46 +22,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+from sample_images import best_terms, package_image, write_scan
 
 from dualpix.demo import psnr
 from dualpix.operators import MeasurementOperator, PatternOperator, make_basis
-from dualpix.patterns import bernoulli_signs, halves, pack_signs
 from dualpix.reconstruct import SinglePixelSettings, reconstruct_single_pixel
-from dualpix.store import AcquisitionWriter, read_acquisition
+from dualpix.store import read_acquisition
 
 SIZE = 128
-SEED = 1
-
-
-def camera_image(size: int) -> np.ndarray:
-    from skimage import data, transform
-
-    image = data.camera().astype(np.float64) / 255.0
-    side = min(image.shape)
-    top, left = (image.shape[0] - side) // 2, (image.shape[1] - side) // 2
-    square = image[top : top + side, left : left + side]
-    return transform.resize(square, (size, size), anti_aliasing=True)
-
-
-def write_scan(path: Path, image: np.ndarray, count: int) -> np.ndarray:
-    """A noise-free acquisition file of ``image``; returns the ±1 patterns."""
-    shape = image.shape
-    signs = bernoulli_signs(SEED, shape, count)
-    x = image.ravel()
-    with AcquisitionWriter(path, "single-pixel", shape, SEED, pack_signs(signs)) as writer:
-        for row in signs:
-            up, down = halves(row, shape)
-            writer.append(np.float32(up.ravel() @ x), np.float32(down.ravel() @ x))
-    return signs
-
-
-def best_terms(image: np.ndarray, terms: int) -> np.ndarray:
-    basis = make_basis("db8", image.shape)
-    coefficients = basis.forward(image.ravel())
-    keep = np.argsort(-np.abs(coefficients))[:terms]
-    sparse = np.zeros_like(coefficients)
-    sparse[keep] = coefficients[keep]
-    return basis.adjoint(sparse).reshape(image.shape)
 
 
 def run_ratio(image: np.ndarray, ratio: float, workdir: Path) -> dict:
@@ -74,8 +42,9 @@ def run_ratio(image: np.ndarray, ratio: float, workdir: Path) -> dict:
 
     out = workdir / f"romp-{ratio}.npy"
     started = time.perf_counter()
+    command = [sys.executable, "-m", "dualpix", "reconstruct", str(scan), "--solver", "romp"]
     subprocess.run(
-        [sys.executable, "-m", "dualpix", "reconstruct", str(scan), "--out", str(out)],
+        [*command, "--out", str(out)],
         check=True,
         capture_output=True,
     )
@@ -106,7 +75,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ratios", default="0.1,0.25,0.4,0.5")
     args = parser.parse_args()
-    image = camera_image(SIZE)
+    image = package_image("camera", SIZE)
     rows = []
     header = (
         f"{'ratio':>6} {'k':>6} {'terms':>6} | {'ROMP cmd dB':>11} {'s':>6} | {'OMP dB':>7} "

@@ -1,0 +1,184 @@
+"""Single-pixel quality: PSNR against sampling ratio for every solver, with pylops as the peer.
+
+128x128 images shipped in packages (scikit-image's camera, PyWavelets' ascent and aero),
+Bernoulli scans at 5-50 %, noise-free and with Gaussian reading noise at a photodiode SNR of
+60 dB (σ = flood reading / 1000). Every dualpix solver runs through the public API on the same
+files (flood sums and dark readings included); the oracle is the best k/5-term DB8
+approximation of the true image. pylops' FISTA in DB8 (with the same mean row, 300 iterations)
+runs on the noise-free camera image, its SplitBregman TV on that image at 10 % (both take
+tens of seconds a case).
+Prints a table, writes a PNG plot, then one JSON line with every figure.
+
+    pip install -e '.[bench]' && python benchmarks/quality.py [--images camera --ratios 0.1,0.4]
+"""
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from sample_images import IMAGES, best_terms, package_image, write_scan
+
+from dualpix.demo import psnr
+from dualpix.reconstruct import SOLVERS, SinglePixelSettings, reconstruct_single_pixel
+from dualpix.store import read_acquisition
+
+SIZE = 128
+RATIOS = (0.05, 0.1, 0.25, 0.4, 0.5)
+SNR_DB = 60.0
+PYLOPS_FISTA_ITERATIONS = 300
+PYLOPS_FISTA_CASES = ("camera", "off")
+PYLOPS_TV_CASE = ("camera", 0.1, "off")
+
+
+def pylops_fista(signs: np.ndarray, y: np.ndarray, total: float, shape) -> np.ndarray:
+    """pylops FISTA in DB8 on [S; 1ᵀ] x = [y; Σx], its step from its own eigenvalue estimate."""
+    import pylops
+    from pylops.optimization.sparsity import fista
+
+    rows = np.vstack([signs, np.ones((1, signs.shape[1]))]).astype(np.float32)
+    wavelet = pylops.signalprocessing.DWT2D(shape, wavelet="db8", level=3, dtype="float32")
+    operator = pylops.MatrixMult(rows, dtype="float32") * wavelet.H
+    data = np.append(y, total)
+    eps = 1e-4 * np.abs(operator.H @ data).max()
+    coefficients = fista(operator, data, niter=PYLOPS_FISTA_ITERATIONS, eps=eps)[0]
+    return (wavelet.H @ coefficients).reshape(shape)
+
+
+def pylops_tv(signs: np.ndarray, y: np.ndarray, total: float, shape) -> np.ndarray:
+    """pylops SplitBregman with isotropic-style first derivatives (anisotropic TV)."""
+    import pylops
+    from pylops.optimization.sparsity import splitbregman
+
+    rows = np.vstack([signs, np.ones((1, signs.shape[1]))])
+    operator = pylops.MatrixMult(rows)
+    derivatives = [
+        pylops.FirstDerivative(shape, axis=axis, edge=False, kind="backward") for axis in (0, 1)
+    ]
+    image = splitbregman(
+        operator,
+        np.append(y, total),
+        derivatives,
+        niter_outer=20,
+        niter_inner=5,
+        mu=0.05,
+        epsRL1s=[1.0, 1.0],
+        tol=1e-4,
+        tau=1.0,
+        engine="scipy",
+        **{"iter_lim": 10, "damp": 1e-4},
+    )[0]
+    return image.reshape(shape)
+
+
+def run_case(image: np.ndarray, name: str, ratio: float, noise: str, solvers, workdir: Path):
+    count = round(ratio * image.size)
+    sigma = image.sum() / 10 ** (SNR_DB / 20) if noise == "on" else 0.0
+    scan = workdir / f"{name}-{ratio}-{noise}.h5"
+    signs = write_scan(scan, image, count, noise=sigma)
+    acquisition = read_acquisition(scan)
+    row: dict = {"image": name, "ratio": ratio, "noise": noise, "patterns": count}
+    row["oracle_psnr"] = psnr(best_terms(image, count // 5), image)
+    for solver in solvers:
+        started = time.perf_counter()
+        result = reconstruct_single_pixel(acquisition, SinglePixelSettings(solver))
+        row[f"{solver}_seconds"] = time.perf_counter() - started
+        row[f"{solver}_psnr"] = psnr(result.image, image)
+    y = acquisition.differential()
+    total = float(np.mean(acquisition.positive + acquisition.negative))
+    started = time.perf_counter()
+    if (name, noise) == PYLOPS_FISTA_CASES:
+        row["pylops_fista_psnr"] = psnr(pylops_fista(signs, y, total, image.shape), image)
+        row["pylops_fista_seconds"] = time.perf_counter() - started
+    if (name, ratio, noise) == PYLOPS_TV_CASE:
+        started = time.perf_counter()
+        row["pylops_tv_psnr"] = psnr(pylops_tv(signs, y, total, image.shape), image)
+        row["pylops_tv_seconds"] = time.perf_counter() - started
+    return row
+
+
+def plot(rows: list[dict], solvers, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    images = sorted({row["image"] for row in rows}, key=IMAGES.index)
+    figure, axes = plt.subplots(1, len(images), figsize=(5 * len(images), 4), squeeze=False)
+    for axis, name in zip(axes[0], images, strict=True):
+        for noise, style in (("off", "-"), ("on", "--")):
+            chosen = [r for r in rows if r["image"] == name and r["noise"] == noise]
+            ratios = [100 * r["ratio"] for r in chosen]
+            for key in [*solvers, "pylops_fista", "oracle"]:
+                values = [r[f"{key}_psnr"] for r in chosen if f"{key}_psnr" in r]
+                if len(values) < len(chosen):
+                    continue
+                label = f"{key}{'' if noise == 'off' else f' ({SNR_DB:.0f} dB SNR)'}"
+                axis.plot(ratios, values, style, marker="o", markersize=3, label=label)
+        axis.set(title=f"{name} {SIZE}x{SIZE}", xlabel="patterns (% of pixels)", ylabel="PSNR dB")
+        axis.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--images", default=",".join(IMAGES))
+    parser.add_argument("--ratios", default=",".join(str(r) for r in RATIOS))
+    parser.add_argument("--solvers", default=",".join(SOLVERS))
+    parser.add_argument("--plot", type=Path, default=Path("quality.png"))
+    args = parser.parse_args()
+    solvers = args.solvers.split(",")
+    columns = solvers
+    header = (
+        f"{'image':>7} {'noise':>5} {'ratio':>5} | "
+        + " | ".join(f"{c + ' dB':>15} {'s':>6}" for c in columns)
+        + f" | {'oracle dB':>9}"
+    )
+    print(header)
+    print("-" * len(header))
+    rows = []
+    with tempfile.TemporaryDirectory() as workdir:
+        for name in args.images.split(","):
+            image = package_image(name, SIZE)
+            for noise in ("off", "on"):
+                for ratio in (float(r) for r in args.ratios.split(",")):
+                    row = run_case(image, name, ratio, noise, solvers, Path(workdir))
+                    rows.append(row)
+                    cells = " | ".join(
+                        f"{row[f'{c}_psnr']:>15.2f} {row[f'{c}_seconds']:>6.2f}" for c in columns
+                    )
+                    print(
+                        f"{name:>7} {noise:>5} {ratio:>5.2f} | {cells} | "
+                        f"{row['oracle_psnr']:>9.2f}",
+                        flush=True,
+                    )
+                    for peer in ("pylops_fista", "pylops_tv"):
+                        if f"{peer}_psnr" in row:
+                            print(
+                                f"{'':>21}{peer}: {row[f'{peer}_psnr']:.2f} dB "
+                                f"in {row[f'{peer}_seconds']:.1f} s"
+                            )
+    plot(rows, solvers, args.plot)
+    print(f"plot: {args.plot}")
+    best = [
+        max(row[f"{s}_psnr"] for s in solvers) - row["oracle_psnr"]
+        for row in rows
+        if row["ratio"] == 0.1 and row["noise"] == "off"
+    ]
+    summary = {"best_minus_oracle_at_10pct_mean_db": round(float(np.mean(best)), 2)} if best else {}
+    rounded = [
+        {k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()} for row in rows
+    ]
+    print(
+        json.dumps(
+            {"benchmark": "quality", "size": SIZE, "snr_db": SNR_DB, **summary, "rows": rounded}
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
