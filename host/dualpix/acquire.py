@@ -34,7 +34,8 @@ class Acquisition:
         self.sensor = sensor
         self.options = options
         self.preview = preview
-        self.saturation = float(getattr(sensor, "saturation_level", 0.0) or 0.0)
+        # float32 readings round the top code down a hair: compare with a little room
+        self.saturation = float(getattr(sensor, "saturation_level", 0.0) or 0.0) * (1 - 1e-6)
         self.check = FloodCheck(writer.read_dataset("dark"), writer.read_dataset("flood"))
         self.report = LoopReport()
 

@@ -35,6 +35,14 @@ def open_camera(url: str, screen) -> Camera:
     slash: ``camera://folder//data/run1``.
     """
     parts = urlsplit(url)
+    options = parse_qsl(parts.query, keep_blank_values=True)
+    exposures = [value for key, value in options if key == "exposures"]
+    if exposures:
+        rest = "&".join(
+            item for item in parts.query.split("&") if not item.startswith("exposures=")
+        )
+        camera = open_camera(parts._replace(query=rest).geturl(), screen)
+        return HdrCamera(camera, _exposures(exposures[-1]))
     if parts.scheme != "camera":
         raise DualpixError(
             f"camera URL {url!r} must start with camera:// "
@@ -193,6 +201,68 @@ class IntegratedCamera:
 
     def describe(self) -> dict:
         return {"integrated": "1", **self.camera.describe()}
+
+    def close(self) -> None:
+        self.camera.close()
+
+
+def _exposures(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) < 2 or min(values) <= 0 or len(set(values)) != len(values):
+        raise DualpixError(
+            f"camera exposures={text!r} must be two or more different positive multipliers, "
+            "e.g. exposures=1,4,16"
+        )
+    return sorted(values)
+
+
+class HdrCamera:
+    """Exposure bracketing merged into one high-dynamic-range image per frame.
+
+    Each frame is taken at every exposure multiplier; per pixel, the unsaturated takes are
+    divided by their exposure and averaged with weights proportional to the exposure (longer
+    takes carry more signal over the same read noise). A pixel saturated in every take keeps
+    its shortest take's value and is counted. The result is in the units of exposure 1.
+    """
+
+    def __init__(self, camera, exposures: list[float]):
+        if not hasattr(camera, "set_exposure"):
+            raise DualpixError("this camera cannot change its exposure; drop exposures=")
+        self.camera = camera
+        self.exposures = exposures
+        # float32 images round the top code down a hair: compare with a little room
+        level = float(getattr(camera, "saturation_level", 0.0) or 0.0)
+        self.saturation_level = level * (1 - 1e-6)
+        self.saturated_pixels = 0
+
+    def measure(self, pattern_index: int, half: str) -> np.ndarray:
+        total = weight = None
+        shortest = None
+        for exposure in self.exposures:
+            self.camera.set_exposure(exposure)
+            take = np.asarray(self.camera.measure(pattern_index, half), dtype=np.float64)
+            usable = (
+                take < self.saturation_level if self.saturation_level else np.ones(take.shape, bool)
+            )
+            w = np.where(usable, exposure, 0.0)
+            total = w * take / exposure if total is None else total + w * take / exposure
+            weight = w if weight is None else weight + w
+            shortest = take / exposure if shortest is None else shortest
+        self.camera.set_exposure(1.0)
+        lost = weight == 0
+        self.saturated_pixels += int(lost.sum())
+        merged = np.where(lost, shortest, total / np.where(lost, 1.0, weight))
+        return merged.astype(np.float32)
+
+    def ground_truth(self) -> dict[str, np.ndarray]:
+        truth = getattr(self.camera, "ground_truth", None)
+        return truth() if truth is not None else {}
+
+    def describe(self) -> dict:
+        return {**self.camera.describe(), "exposures": ",".join(f"{e:g}" for e in self.exposures)}
 
     def close(self) -> None:
         self.camera.close()

@@ -44,6 +44,7 @@ class SimCamera:
         self.seed = seed
         self.display = display or VirtualDisplay(DisplayModel(), seed)
         self._repeat = RepeatCounter()
+        self.exposure = 1.0
         self.shape = tuple(scene.camera_shape) + ((scene.channels,) if scene.channels > 1 else ())
         flood = np.ones(scene.projector_shape[0] * scene.projector_shape[1])
         brightest = max(float(scene.render(flood, channel=c).max()) for c in range(scene.channels))
@@ -56,7 +57,7 @@ class SimCamera:
     def measure(self, pattern_index: int, half: str) -> np.ndarray:
         """The camera image (H, W) or (H, W, 3) for the displayed frame, float32."""
         cells = self.screen.placement.cell_means(self.screen.read_frame()).ravel()
-        cells = self.display.observe(*frame_clock(self.screen), cells)
+        cells = self.display.observe(*frame_clock(self.screen), cells) * self.exposure
         light = np.stack(
             [self.scene.render(cells, channel=c) for c in range(self.scene.channels)], axis=-1
         )
@@ -64,6 +65,11 @@ class SimCamera:
         rng = noise_generator(self.model, self.seed, pattern_index, half, repeat)
         image = self.model.reading(light, self.full_scale, rng)
         return image.reshape(self.shape).astype(np.float32)
+
+    def set_exposure(self, multiplier: float) -> None:
+        """Expose ``multiplier`` times as long: the light of every pixel scales, the ADC's
+        full scale does not (so bright pixels saturate, as in exposure bracketing)."""
+        self.exposure = float(multiplier)
 
     def ground_truth(self) -> dict[str, np.ndarray]:
         """The dual photograph (Tᵀ 1) per channel, for checking reconstructions."""
