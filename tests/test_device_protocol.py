@@ -143,6 +143,19 @@ def test_garbage_never_raises_and_memory_stays_bounded(garbage: bytes, cuts: lis
 
 
 @PROPERTY
+@given(st.binary(max_size=1500), st.lists(st.integers(0, 1500), max_size=8))
+def test_chunks_never_change_what_bytes_decode_to(garbage: bytes, cuts: list[int]) -> None:
+    """Whole frames in one read take the decoder's fast path; split ones its buffer."""
+
+    def outcomes(results: list) -> list:
+        return [r.kind if isinstance(r, P.BadFrame) else r.encode() for r in results]
+
+    decoder = P.Decoder()
+    chunked = [r for chunk in _chunks(garbage, cuts) for r in decoder.feed(chunk)]
+    assert outcomes(chunked) == outcomes(P.Decoder().feed(garbage))
+
+
+@PROPERTY
 @given(st.binary(max_size=1000), messages())
 def test_garbage_then_delimiter_then_frame_yields_the_frame(garbage: bytes, msg: P.Message) -> None:
     results = P.Decoder().feed(garbage + b"\x00" + msg.encode())

@@ -155,6 +155,8 @@ class Schema:
         self.text = text
         self.size = struct.calcsize(fmt)
         self.limits = tuple(_LIMITS[c] for c in fmt[1:])
+        self.body_format = HEADER_FORMAT + fmt[1:]
+        """Header and fixed payload in one ``struct`` call."""
 
 
 _LIMITS = {"B": 0xFF, "H": 0xFFFF, "I": 0xFFFFFFFF}
@@ -294,52 +296,63 @@ def cobs_encode(data):
 
 
 def cobs_decode(data):
-    """Undo ``cobs_encode``; ValueError when ``data`` is not a valid COBS block sequence."""
+    """Undo ``cobs_encode``; ValueError when ``data`` is not a valid COBS block sequence.
+
+    Decodes in a copy of ``data``: each code byte but the first becomes the zero it stands for
+    (or goes, after a full 0xFF block, which implies none), so the loop runs once per block.
+    """
     if b"\x00" in data:
         raise ValueError("zero byte inside a frame")
-    out = bytearray()
-    i = 0
     n = len(data)
-    while i < n:
-        code = data[i]
+    if not n:
+        return b""
+    out = bytearray(data)
+    full = None
+    i = 0
+    code = out[0]
+    while True:
         end = i + code
-        if end > n:
-            raise ValueError("code byte runs past the frame end")
-        out.extend(data[i + 1 : end])
+        if end >= n:
+            if end > n:
+                raise ValueError("code byte runs past the frame end")
+            break
+        following = out[end]
+        if code == 0xFF:
+            full = full or []
+            full.append(end)
+        else:
+            out[end] = 0
         i = end
-        if code != 0xFF and i < n:
-            out.append(0)
-    return bytes(out)
+        code = following
+    if full:
+        for at in reversed(full):  # rare; a MicroPython bytearray has no del
+            out = out[:at] + out[at + 1 :]
+    return bytes(out[1:])
 
 
-def pack_payload(mtype, fields=(), text=None):
-    """The payload bytes of one message; ValueError when fields do not fit its schema."""
+def pack_body(mtype, seq, fields=(), text=None):
+    """The unframed body: header, payload and CRC; ValueError when a value does not fit."""
     sch = schema(mtype)
+    if not isinstance(seq, int) or seq < 0 or seq >= SEQ_MODULO:
+        raise ValueError(f"sequence number {seq!r} is outside 0..65535")
     fields = tuple(fields)
     if len(fields) != len(sch.fields):
         raise ValueError(f"{sch.name} takes {len(sch.fields)} fields, got {len(fields)}")
     for value, limit, name in zip(fields, sch.limits, sch.fields):
         if not isinstance(value, int) or value < 0 or value > limit:
             raise ValueError(f"{sch.name}.{name} = {value!r} is outside 0..{limit}")
-    payload = struct.pack(sch.format, *fields)
+    body = bytearray(struct.pack(sch.body_format, VERSION, sch.type, seq, *fields))
     if sch.text is not None:
         raw = (text or "").encode("utf-8")
-        if len(payload) + len(raw) > MAX_PAYLOAD:
+        if len(body) - HEADER_SIZE + len(raw) > MAX_PAYLOAD:
             raise ValueError(f"{sch.name}.{sch.text} is {len(raw)} bytes, too long")
-        payload += raw
+        body.extend(raw)
     elif text:
         raise ValueError(f"{sch.name} has no text field")
-    return payload
-
-
-def pack_body(mtype, seq, fields=(), text=None):
-    """The unframed body: header, payload and CRC."""
-    sch = schema(mtype)
-    if not isinstance(seq, int) or seq < 0 or seq >= SEQ_MODULO:
-        raise ValueError(f"sequence number {seq!r} is outside 0..65535")
-    body = struct.pack(HEADER_FORMAT, VERSION, sch.type, seq) + pack_payload(sch.type, fields, text)
     crc = crc16(body)
-    return body + bytes((crc >> 8, crc & 0xFF))
+    body.append(crc >> 8)
+    body.append(crc & 0xFF)
+    return bytes(body)
 
 
 def encode(mtype, seq, fields=(), text=None):
@@ -430,9 +443,9 @@ def decode_frame(encoded):
         return BadFrame("framing", str(error), bytes(encoded))
     if len(body) < HEADER_SIZE + CRC_SIZE:
         return BadFrame("framing", f"{len(body)}-byte body is too short", bytes(encoded))
-    got = (body[-2] << 8) | body[-1]
-    want = crc16(body[:-2])
-    if got != want:
+    if crc16(body):  # over a good body, its big-endian CRC included, the CRC is 0
+        got = (body[-2] << 8) | body[-1]
+        want = crc16(body[:-2])
         return BadFrame("crc", f"got {got:04x}, want {want:04x}", bytes(encoded))
     version = body[0]
     if version != VERSION:
@@ -489,6 +502,10 @@ class Decoder:
             if end < 0:
                 self._take(data, start, n, out)
                 break
+            if not self._buf and not self._skipping and 0 < end - start <= MAX_ENCODED:
+                self._emit(decode_frame(data[start:end]), out)  # whole: no copy to the buffer
+                start = end + 1
+                continue
             self._take(data, start, end, out)
             if self._skipping:
                 self._skipping = False
