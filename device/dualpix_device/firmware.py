@@ -142,6 +142,8 @@ class Firmware:
 
     def _wait_until(self, tick, after_us):
         """Sleep until ``after_us`` past ``tick``, feeding the watchdog on long waits."""
+        if after_us <= 0:  # no settle time: not even a clock read
+            return
         clock = self._clock
         while True:
             left = after_us - clock.ticks_diff(clock.ticks_us(), tick)
