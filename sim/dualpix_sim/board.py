@@ -194,6 +194,7 @@ class VirtualBoard:
         self.path: str | None = None
         self.firmware: Firmware | None = None
         self.boots = 0
+        # MEASUREs in and RESULTs out: what fault indices count, while the plan has faults left
         self.measures_in = 0
         self.results_out = 0
         self.dropped_output = 0
@@ -404,7 +405,11 @@ class VirtualBoard:
     # -- the fault relay -------------------------------------------------------------------
 
     def _inbound(self, data: bytes) -> None:
-        """Cut what the host sent into frames; apply request faults to MEASUREs."""
+        """Cut what the host sent into frames; apply request faults to MEASUREs. With no
+        fault left to inject, the bytes go to the firmware as they came."""
+        if not self.faults and not self._partial:
+            self._deliver(data)
+            return
         start = 0
         while True:
             end = data.find(b"\x00", start)
@@ -445,8 +450,6 @@ class VirtualBoard:
                         self._close_pty()
                         self._back_at = time.monotonic() + fault.seconds
                         return
-        elif peek_type(body) == P.MEASURE:
-            self.measures_in += 1
         self._deliver(frame)
 
     def _deliver(self, data: bytes) -> None:
@@ -456,7 +459,11 @@ class VirtualBoard:
             self._rx += data
 
     def _outbound(self, data: bytes) -> None:
-        """What the firmware sends (whole frames), frame by frame; answer faults hit RESULTs."""
+        """What the firmware sends (whole frames), frame by frame; answer faults hit RESULTs.
+        With none left to inject and none held back, it goes out as it came."""
+        if not self.faults and not self._late:
+            self._out += data
+            return
         for piece in data.split(b"\x00"):
             if not piece:
                 continue
