@@ -27,6 +27,7 @@ from collections import OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import NamedTuple
 
 from dualpix.errors import DualpixError
 from dualpix.links import HidLink, LinkError, SerialLink
@@ -98,9 +99,9 @@ class LinkStats:
     reconnects: int = 0
 
 
-@dataclass(frozen=True)
-class Reading:
-    """One RESULT, checked: the pattern and half it measured, the sum of raw codes and more."""
+class Reading(NamedTuple):
+    """One RESULT, checked: the pattern and half it measured, the sum of raw codes and more.
+    A named tuple: made once per measurement, it costs a fraction of a frozen dataclass."""
 
     pattern: int
     half: int
@@ -300,7 +301,6 @@ class Board:
 
     def _exchange(self, mtype, fields, answer, check=None, extra_s=0.0) -> P.Message:
         """Send until a valid answer comes; raises _Lost, _Rebooted or DualpixError."""
-        name = P.schema(mtype).name
         attempts: list[int] = []
         reason = "no answer"
         timeout = self.settings.timeout + extra_s
@@ -330,9 +330,10 @@ class Board:
                 "check the board's power and cable and run again "
                 "(a scan file keeps the patterns measured so far)"
             )
-        what = name if mtype != P.MEASURE else f"MEASURE of pattern {fields[0]}"
         if mtype == P.MEASURE:
-            what += f" {P.half_name(fields[1]) or fields[1]}"
+            what = f"MEASURE of pattern {fields[0]} {P.half_name(fields[1]) or fields[1]}"
+        else:
+            what = P.schema(mtype).name
         raise self._fail(
             f"{self.port}: no valid answer to {what} after {len(attempts)} tries "
             f"(last: {reason}); {hint}"

@@ -153,12 +153,12 @@ class SerialLink:
                 pass
 
     def write(self, data: bytes) -> None:
-        import serial
-
+        if self._fd is not None:  # a POSIX tty, set only while open
+            return self._write_fd(bytes(data))
         if self._port is None:
             raise LinkError(f"{self.name} is not open")
-        if self._fd is not None:
-            return self._write_fd(bytes(data))
+        import serial
+
         try:
             self._port.write(data)
         except serial.SerialTimeoutException:
@@ -167,12 +167,12 @@ class SerialLink:
             raise LinkError(f"{self.name}: {_reason(error)}") from None
 
     def read(self, timeout: float) -> bytes:
-        import serial
-
-        if self._port is None:
-            raise LinkError(f"{self.name} is not open")
         if self._fd is not None:
             return self._read_fd(timeout)
+        if self._port is None:
+            raise LinkError(f"{self.name} is not open")
+        import serial
+
         deadline = time.monotonic() + max(timeout, 0.0)
         port = self._port
         try:
