@@ -378,13 +378,16 @@ class VirtualBoard:
         self._inbound(data)
 
     def _run_firmware(self) -> bool:
-        """Step the firmware while it has work (bounded); True if it may have more."""
+        """Step the firmware while it has work (bounded); True if it may have more. What a step
+        sends leaves at once, not after the next step has found nothing to do."""
         if self._master is None or self.firmware is None:
             return False
         if self._rx and self.adc.refresh():
             self.firmware.name = self.info_name()
         for _ in range(STEPS_PER_WAKE):
-            if not self.firmware.step():
+            busy = self.firmware.step()
+            self._flush()
+            if not busy:
                 return False
         return True
 
