@@ -8,7 +8,9 @@ a process that answers each MEASURE-sized frame with a RESULT-sized frame and no
 read and written through the same SerialLink.
 
 Target: at least 2,000 MEASURE round trips per second and p99 under 2 ms, so the link never
-limits a 1 kHz DLP pattern rate. Prints a table, then one JSON line with every figure.
+limits a 1 kHz DLP pattern rate. Prints a table, then one JSON line with every figure. The
+CPU time each process spent per round trip (Linux) tells the code's own cost from waiting for
+the scheduler: on a busy machine the latency grows far beyond it.
 
     python benchmarks/link.py [--count 5000]
 """
@@ -73,7 +75,17 @@ def _stop(process) -> None:
     process.stdout.close()
 
 
-def _figures(latencies_ns: list[int], seconds: float) -> dict:
+def _cpu_seconds(pid: int) -> float | None:
+    """User plus system CPU time of a process so far (Linux ``/proc``), or None elsewhere."""
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            fields = stat.read().rsplit(")", 1)[1].split()  # after the command name
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _figures(latencies_ns: list[int], seconds: float, host_s: float, far_s: float | None) -> dict:
     ordered = sorted(latencies_ns)
     p99 = ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))]
     return {
@@ -81,6 +93,8 @@ def _figures(latencies_ns: list[int], seconds: float) -> dict:
         "median_us": statistics.median(ordered) / 1000,
         "p99_us": p99 / 1000,
         "max_us": ordered[-1] / 1000,
+        "host_cpu_us": host_s / len(ordered) * 1e6,
+        "far_cpu_us": None if far_s is None else far_s / len(ordered) * 1e6,
     }
 
 
@@ -128,33 +142,45 @@ def run(count: int, rounds: int) -> tuple[dict, dict, dict]:
     tests = {}
     try:
         tests = {"echo": Echo(echo_path), "measure": Measure(board_path)}
+        servers = {"echo": echo_server.pid, "measure": board_server.pid}
         latencies = {name: [] for name in tests}
         seconds = dict.fromkeys(tests, 0.0)
+        host_cpu = dict.fromkeys(tests, 0.0)
         for test in tests.values():
             for i in range(WARMUP):
                 test.round_trip(i)
+        # each far end idles while the other test runs: one reading over all rounds is its share
+        far_cpu = {name: _cpu_seconds(pid) for name, pid in servers.items()}
         per_round = max(1, count // rounds)
         index = WARMUP
         for _ in range(rounds):
             for name, test in tests.items():
-                started = time.perf_counter()
+                started, cpu = time.perf_counter(), time.process_time()
                 for _ in range(per_round):
                     t0 = time.perf_counter_ns()
                     test.round_trip(index)
                     latencies[name].append(time.perf_counter_ns() - t0)
                     index += 1
                 seconds[name] += time.perf_counter() - started
+                host_cpu[name] += time.process_time() - cpu
+        for name, pid in servers.items():
+            after = _cpu_seconds(pid)
+            far_cpu[name] = None if after is None else after - far_cpu[name]
         extra = asdict(tests["measure"].board.stats)
     finally:
         for test in tests.values():
             test.close()
         _stop(echo_server)
         _stop(board_server)
-    return (
-        _figures(latencies["echo"], seconds["echo"]),
-        _figures(latencies["measure"], seconds["measure"]),
-        extra,
-    )
+    figures = {
+        name: _figures(latencies[name], seconds[name], host_cpu[name], far_cpu[name])
+        for name in tests
+    }
+    return figures["echo"], figures["measure"], extra
+
+
+def _rounded(value: float | None) -> float | None:
+    return None if value is None else round(value, 1)
 
 
 def main() -> int:
@@ -176,17 +202,18 @@ def main() -> int:
     )
     print(f"MEASURE frame {len(REQUEST)} bytes, RESULT frame {len(ANSWER)} bytes")
     print()
-    header = ("test", "round trips/s", "median µs", "p99 µs", "max µs")
+    header = ("test", "round trips/s", "median µs", "p99 µs", "max µs", "CPU µs: host", "far end")
     print(f"| {header[0]:<41} | " + " | ".join(header[1:]) + " |")
-    print(f"| {'-' * 41} | ------------: | --------: | -----: | -----: |")
+    print(f"| {'-' * 41} | ------------: | --------: | -----: | -----: | -----------: | ------: |")
     rows = (
         ("raw pty echo, same frame sizes (baseline)", echo),
         ("MEASURE via the virtual board", board),
     )
     for name, f in rows:
+        far = "n/a" if f["far_cpu_us"] is None else f"{f['far_cpu_us']:.0f}"
         print(
             f"| {name:<41} | {f['per_s']:13,.0f} | {f['median_us']:9.1f} | "
-            f"{f['p99_us']:6.1f} | {f['max_us']:6.0f} |"
+            f"{f['p99_us']:6.1f} | {f['max_us']:6.0f} | {f['host_cpu_us']:12.0f} | {far:>7} |"
         )
     print()
     print(
@@ -202,11 +229,15 @@ def main() -> int:
         "measure_median_us": round(board["median_us"], 1),
         "measure_p99_us": round(board["p99_us"], 1),
         "measure_max_us": round(board["max_us"], 1),
+        "measure_host_cpu_us": round(board["host_cpu_us"], 1),
+        "measure_board_cpu_us": _rounded(board["far_cpu_us"]),
         "measure_retries": extra["retries"],
         "measure_link_stats": extra,
         "echo_per_s": round(echo["per_s"], 1),
         "echo_median_us": round(echo["median_us"], 1),
         "echo_p99_us": round(echo["p99_us"], 1),
+        "echo_host_cpu_us": round(echo["host_cpu_us"], 1),
+        "echo_server_cpu_us": _rounded(echo["far_cpu_us"]),
         "target_per_s": TARGET_PER_S,
         "target_p99_us": TARGET_P99_US,
         "target_met": met,
