@@ -22,6 +22,7 @@ import numpy as np
 from sample_images import IMAGES, best_terms, package_image, write_scan
 
 from dualpix.demo import psnr
+from dualpix.operators import make_basis
 from dualpix.reconstruct import SOLVERS, SinglePixelSettings, reconstruct_single_pixel
 from dualpix.store import read_acquisition
 
@@ -34,17 +35,17 @@ PYLOPS_TV_CASE = ("camera", 0.1, "off")
 
 
 def pylops_fista(signs: np.ndarray, y: np.ndarray, total: float, shape) -> np.ndarray:
-    """pylops FISTA in DB8 on [S; 1ᵀ] x = [y; Σx], its step from its own eigenvalue estimate."""
+    """pylops FISTA on the dense DB8 system [S Ψᵀ; 1ᵀΨᵀ] x̂ = [y; Σx], float32, its own step."""
     import pylops
     from pylops.optimization.sparsity import fista
 
+    basis = make_basis("db8", shape)
     rows = np.vstack([signs, np.ones((1, signs.shape[1]))]).astype(np.float32)
-    wavelet = pylops.signalprocessing.DWT2D(shape, wavelet="db8", level=3, dtype="float32")
-    operator = pylops.MatrixMult(rows, dtype="float32") * wavelet.H
-    data = np.append(y, total)
+    operator = pylops.MatrixMult(basis.analyze_rows(rows), dtype="float32")
+    data = np.append(y, total).astype(np.float32)
     eps = 1e-4 * np.abs(operator.H @ data).max()
     coefficients = fista(operator, data, niter=PYLOPS_FISTA_ITERATIONS, eps=eps)[0]
-    return (wavelet.H @ coefficients).reshape(shape)
+    return basis.adjoint(coefficients).reshape(shape)
 
 
 def pylops_tv(signs: np.ndarray, y: np.ndarray, total: float, shape) -> np.ndarray:
