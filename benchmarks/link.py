@@ -9,8 +9,9 @@ read and written through the same SerialLink.
 
 Target: at least 2,000 MEASURE round trips per second and p99 under 2 ms, so the link never
 limits a 1 kHz DLP pattern rate. Prints a table, then one JSON line with every figure. The
-CPU time each process spent per round trip (Linux) tells the code's own cost from waiting for
-the scheduler: on a busy machine the latency grows far beyond it.
+CPU time each process spent per round trip tells the code's own cost from waiting for a CPU;
+how idle the CPUs were, and how much time the hypervisor stole from this virtual machine
+(which the load average does not show), tell why latency can grow far beyond it (Linux).
 
     python benchmarks/link.py [--count 5000]
 """
@@ -85,6 +86,28 @@ def _cpu_seconds(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def _cpu_ticks() -> tuple[int, int, int] | None:
+    """(all, idle, stolen) clock ticks of all CPUs so far (Linux ``/proc/stat``), or None."""
+    try:
+        with open("/proc/stat") as stat:
+            ticks = [int(v) for v in stat.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return None
+    # user, nice, system, idle, iowait, irq, softirq, steal
+    return sum(ticks), ticks[3] + ticks[4], ticks[7]
+
+
+def _machine(before, after) -> dict:
+    """Percentages of CPU time idle and stolen between two ``_cpu_ticks`` readings."""
+    if before is None or after is None or after[0] == before[0]:
+        return {"idle_pct": None, "steal_pct": None}
+    total = after[0] - before[0]
+    return {
+        "idle_pct": round(100 * (after[1] - before[1]) / total, 1),
+        "steal_pct": round(100 * (after[2] - before[2]) / total, 1),
+    }
+
+
 def _figures(latencies_ns: list[int], seconds: float, host_s: float, far_s: float | None) -> dict:
     ordered = sorted(latencies_ns)
     p99 = ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))]
@@ -135,7 +158,7 @@ class Measure:
         self.board.close()
 
 
-def run(count: int, rounds: int) -> tuple[dict, dict, dict]:
+def run(count: int, rounds: int) -> tuple[dict, dict, dict, dict]:
     """Both tests in alternating chunks, so both see the same machine load."""
     echo_server, echo_path = _start([sys.executable, __file__, "--echo-server"])
     board_server, board_path = _start(spawn_command("camera"))
@@ -151,6 +174,7 @@ def run(count: int, rounds: int) -> tuple[dict, dict, dict]:
                 test.round_trip(i)
         # each far end idles while the other test runs: one reading over all rounds is its share
         far_cpu = {name: _cpu_seconds(pid) for name, pid in servers.items()}
+        ticks = _cpu_ticks()
         per_round = max(1, count // rounds)
         index = WARMUP
         for _ in range(rounds):
@@ -163,6 +187,7 @@ def run(count: int, rounds: int) -> tuple[dict, dict, dict]:
                     index += 1
                 seconds[name] += time.perf_counter() - started
                 host_cpu[name] += time.process_time() - cpu
+        machine = _machine(ticks, _cpu_ticks())
         for name, pid in servers.items():
             after = _cpu_seconds(pid)
             far_cpu[name] = None if after is None else after - far_cpu[name]
@@ -176,7 +201,7 @@ def run(count: int, rounds: int) -> tuple[dict, dict, dict]:
         name: _figures(latencies[name], seconds[name], host_cpu[name], far_cpu[name])
         for name in tests
     }
-    return figures["echo"], figures["measure"], extra
+    return figures["echo"], figures["measure"], extra, machine
 
 
 def _rounded(value: float | None) -> float | None:
@@ -193,7 +218,7 @@ def main() -> int:
         echo_server()
         return 0
     load_before = os.getloadavg()[0]
-    echo, board, extra = run(args.count, args.rounds)
+    echo, board, extra, machine = run(args.count, args.rounds)
     met = board["per_s"] >= TARGET_PER_S and board["p99_us"] < TARGET_P99_US
     print(
         f"link round trips over a pty: {args.count} per test after {WARMUP} warm-up, in "
@@ -201,6 +226,11 @@ def main() -> int:
         f"{platform.machine()}, {os.cpu_count()} CPUs, load average {load_before:.2f} before"
     )
     print(f"MEASURE frame {len(REQUEST)} bytes, RESULT frame {len(ANSWER)} bytes")
+    if machine["idle_pct"] is not None:
+        print(
+            f"while timed, the CPUs were {machine['idle_pct']:.0f} % idle and "
+            f"{machine['steal_pct']:.0f} % stolen by the hypervisor"
+        )
     print()
     header = ("test", "round trips/s", "median µs", "p99 µs", "max µs", "CPU µs: host", "far end")
     print(f"| {header[0]:<41} | " + " | ".join(header[1:]) + " |")
@@ -225,6 +255,8 @@ def main() -> int:
         "count": args.count,
         "cpus": os.cpu_count(),
         "load_average": round(load_before, 2),
+        "cpu_idle_pct": machine["idle_pct"],
+        "cpu_steal_pct": machine["steal_pct"],
         "measure_per_s": round(board["per_s"], 1),
         "measure_median_us": round(board["median_us"], 1),
         "measure_p99_us": round(board["p99_us"], 1),
