@@ -5,10 +5,12 @@ Rows, all on the same machine in one run:
 - ``bare loop``: show and measure each half with nothing else (the baseline: projector and
   simulated sensor alone);
 - ``engine offscreen``: the same frames through ``scan_single_pixel`` (store, checks, progress
-  logic, signal handling); the difference per frame is what the engine adds;
+  logic, signal handling), in its steady state (set-up cancels between a short and a long scan);
+  the difference per frame is what the engine adds;
 - ``engine window (Xvfb)``: the same through the window projector on an Xvfb screen;
 - ``engine window, 60 Hz clock``: paced by a simulated 60 Hz display clock (Xvfb has no
-  vsync): 30 pattern pairs per second is the ceiling, with no frame dropped;
+  vsync): 30 pattern pairs per second is the ceiling, with no frame dropped (a frame counts
+  as shown at its tick, however late the host wakes from the sleep that stands for vsync);
 - ``engine virtual board (pty)``: the real firmware on a pty as the sensor (``dualpix sim serve``).
 
 Prints a table, then one JSON line. Target: the engine adds under 1 ms per frame.
@@ -32,7 +34,7 @@ from dualpix.sensors import open_sensor
 
 GRID = (32, 32)
 PATTERNS = 300
-PACED_PATTERNS = 60
+PACED_PATTERNS = 300
 SENSOR = "sim://?scene=camera&noise=realistic"
 
 
@@ -87,14 +89,22 @@ def bare_loop(spec: str, patterns: int) -> dict:
 
 
 def engine(spec: str, url: str, patterns: int, folder: Path) -> dict:
+    """The engine's steady state: a scan of a tenth as many patterns is taken from the whole
+    one, so what both do once (open the projector and sensor, dark, flood, create the file)
+    cancels, as the bare loop leaves it out."""
+    short = _scan(spec, url, patterns // 10, folder)
+    whole = _scan(spec, url, patterns, folder)
+    wall, cpu = (b - a for a, b in zip(short[:2], whole[:2], strict=True))
+    return _figures(patterns - patterns // 10, wall, cpu, whole[2])
+
+
+def _scan(spec: str, url: str, patterns: int, folder: Path) -> tuple[float, float, int]:
+    """(wall s, CPU s, dropped frames) of one whole scan."""
     out = folder / f"scan-{len(list(folder.iterdir()))}.h5"
     wall, cpu = time.perf_counter(), time.process_time()
     summary = scan_single_pixel(ScanPlan(GRID, patterns, seed=0), url, spec, out, progress=False)
-    figures = _figures(
-        patterns, time.perf_counter() - wall, time.process_time() - cpu, summary.frames.dropped
-    )
     assert summary.measured == patterns
-    return figures
+    return time.perf_counter() - wall, time.process_time() - cpu, summary.frames.dropped
 
 
 def _figures(patterns: int, wall: float, cpu: float, dropped: int) -> dict:
@@ -111,7 +121,7 @@ def main() -> None:
     rows = {}
     with tempfile.TemporaryDirectory() as folder, xvfb():
         folder = Path(folder)
-        engine("offscreen", SENSOR, 20, folder)  # warm up: imports, EGL, shader compiles
+        _scan("offscreen", SENSOR, 20, folder)  # warm up: imports, EGL, shader compiles
         rows["bare loop offscreen"] = bare_loop("offscreen", PATTERNS)
         rows["engine offscreen"] = engine("offscreen", SENSOR, PATTERNS, folder)
         rows["bare loop window (Xvfb)"] = bare_loop("window:0", PATTERNS)

@@ -70,6 +70,25 @@ def test_simulated_display_clock_paces_frames_and_a_slow_swap_is_a_dropped_frame
         assert projector.timer.stats().dropped >= stats.dropped + 2
 
 
+def test_a_host_waking_late_from_the_simulated_clock_is_not_a_dropped_frame(
+    on_xvfb, monkeypatch
+):
+    import time
+    from types import SimpleNamespace
+
+    import dualpix.frametiming
+
+    with open_projector("window:0?clock=20") as projector:
+        projector.place((4, 4))
+        projector.blank()
+        before = projector.timer.dropped
+        late = SimpleNamespace(perf_counter=time.perf_counter, sleep=lambda s: time.sleep(s + 0.1))
+        monkeypatch.setattr(dualpix.frametiming, "time", late)
+        projector.blank()  # the frame reached the display at its tick, 100 ms before the wake
+        assert time.perf_counter() - projector.shown_at >= 0.1
+        assert projector.timer.dropped == before
+
+
 def test_frame_timer_counts_refreshes_missed_by_late_presents():
     timer = FrameTimer(60.0)
     period = 1 / 60

@@ -70,6 +70,7 @@ class SimulatedVsync:
         self._origin = clock()
 
     def wait(self) -> float:
+        """Sleep to the next tick; returns the tick (the sleep may overshoot it)."""
         now = self._clock()
         ticks = int((now - self._origin) / self.period) + 1
         target = self._origin + ticks * self.period

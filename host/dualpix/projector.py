@@ -186,15 +186,16 @@ class Projector:
     def _shown(self) -> None:
         """Present the frame, count it, time it, and hand it to the publish hook."""
         ready = time.perf_counter()
-        self._do_present()
+        self.shown_at = self._do_present()
         self.frames_shown += 1
-        self.shown_at = time.perf_counter()
         self.timer.tick(ready, self.shown_at)
         if self.publish is not None:
             self.publish(self)
 
-    def _do_present(self) -> None:
+    def _do_present(self) -> float:
+        """Put the frame on the display; returns when it got there (``time.perf_counter()``)."""
         self._ctx.finish()
+        return time.perf_counter()
 
     def read_frame(self) -> np.ndarray:
         """The frame as float32 in [0, 1] (the values sent to the display), row 0 at the top."""

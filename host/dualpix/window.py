@@ -7,6 +7,7 @@ after opening, and a window that is not where it was asked for stops the scan be
 """
 
 import ctypes
+import time
 import warnings
 
 import numpy as np
@@ -149,17 +150,21 @@ class WindowProjector(Projector):
                 "resized it; turn off its placement rules for 'dualpix' or choose another monitor"
             )
 
-    def _do_present(self) -> None:
-        """Put the frame on the window in the chosen channel and swap at the next refresh."""
+    def _do_present(self) -> float:
+        """Put the frame on the window in the chosen channel and swap at the next refresh.
+
+        With a simulated clock the frame is on the display at the tick, not when this thread
+        wakes from its sleep: a host that wakes late has not made the display miss a refresh.
+        """
         screen = self._ctx.screen
         screen.use()
         screen.viewport = (0, 0, self.frame_shape[1], self.frame_shape[0])
         self._fbo.color_attachments[0].use(0)
         self._blit.render(self._moderngl.TRIANGLE_STRIP)
         self._glfw.swap_buffers(self._window)
-        if self._vsync is not None:
-            self._vsync.wait()
+        shown = self._vsync.wait() if self._vsync is not None else time.perf_counter()
         self._glfw.poll_events()
+        return shown
 
     def read_window(self) -> np.ndarray:
         """What the window shows, (height, width, 3) float32, row 0 at the top."""
