@@ -36,8 +36,9 @@ class Basis(LinearOperator):
         n = self.image_shape[0] * self.image_shape[1]
         return n, n
 
-    def analyze_rows(self, rows: np.ndarray) -> np.ndarray:
-        """Coefficients of each row of ``rows`` (b, n), each row a row-major image."""
+    def analyze_rows(self, rows: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Coefficients of each row of ``rows`` (b, n), each row a row-major image; written
+        into ``out`` when given."""
         raise NotImplementedError
 
     def synthesize_rows(self, rows: np.ndarray) -> np.ndarray:
@@ -67,8 +68,11 @@ class IdentityBasis(Basis):
     def __init__(self, image_shape: tuple[int, int]):
         self.image_shape = tuple(image_shape)
 
-    def analyze_rows(self, rows: np.ndarray) -> np.ndarray:
-        return _images(rows, self.image_shape).reshape(len(rows), -1)
+    def analyze_rows(self, rows: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        if out is None:
+            return _images(rows, self.image_shape).reshape(len(rows), -1)
+        out[...] = rows
+        return out
 
     def synthesize_rows(self, rows: np.ndarray) -> np.ndarray:
         return _images(rows, self.image_shape).reshape(len(rows), -1)
@@ -122,15 +126,18 @@ class WaveletBasis(Basis):
         ]
         self._banded = [(_banded(rows), _banded(cols)) for rows, cols in self._matrices]
 
-    def analyze_rows(self, rows: np.ndarray) -> np.ndarray:
+    def analyze_rows(self, rows: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Bulk analysis, in chunks of rows so temporaries stay small and cache-friendly.
 
         Each chunk is laid out as (h, images, w): then both the row and the column transform
         of every level are single large banded matrix products, with no per-image loop.
+        ``out`` (rows' shape) receives the coefficients, so a caller can place them inside a
+        larger matrix without a copy.
         """
         rows = np.asarray(rows)
         dtype = rows.dtype if rows.dtype in (np.float32, np.float64) else np.float64
-        out = np.empty(rows.shape, dtype=dtype)
+        if out is None:
+            out = np.empty(rows.shape, dtype=dtype)
         levels = [(r.astype(dtype), c.astype(dtype)) for r, c in self._banded]
         h, w = self.image_shape
         for start in range(0, len(rows), ANALYSIS_CHUNK):

@@ -22,7 +22,7 @@ import numpy as np
 
 from dualpix.errors import DualpixError
 from dualpix.noise import differential_noise
-from dualpix.operators import BASES, MeasurementOperator, PatternOperator, make_basis
+from dualpix.operators import BASES, make_basis
 from dualpix.solvers import omp, romp
 from dualpix.solvers.fista import fista
 from dualpix.solvers.steps import bernoulli_norm_bound
@@ -165,8 +165,12 @@ def reconstruct_single_pixel(
             stopped += [solved.stopped] * solved.image.shape[-1]
             continue
         basis = make_basis(settings.wavelet, shape, settings.level)
+        A = _wavelet_system(channels.signs, basis)
+        allowed = channels.residual_norms(settings.tol)
         for c in range(channels.differential.shape[1]):
-            coefficients, count, reason, sparsity = _wavelet_solve(channels, c, basis, settings)
+            values = np.append(channels.differential[:, c], channels.total[c]).astype(np.float32)
+            solved = _wavelet_solve(A, values, float(allowed[c]), settings)
+            coefficients, count, reason, sparsity = solved
             images.append(basis.adjoint(coefficients).reshape(*shape, 1))
             iterations.append(count)
             stopped.append(reason)
@@ -189,32 +193,34 @@ def _same_patterns(channel_sets: list[Channels]) -> list[Channels]:
     return groups
 
 
-def _wavelet_solve(channels: Channels, c: int, basis, settings: SinglePixelSettings):
-    """One channel by a wavelet-domain solver, the sum entering as one more measurement row.
+def _wavelet_system(signs: np.ndarray, basis) -> np.ndarray:
+    """A = [S Ψᵀ; 1ᵀ Ψᵀ]: the patterns in the basis, and the sum of the image as one more row.
 
-    The sum's row is Ψ applied to the all-ones image, weighted like the pattern rows: measured
-    on 64x64 camera scans, weighting it √k (its noise is σ/√k) gains nothing for ROMP and costs
-    FISTA 5 dB, its step shrinking with the row's norm.
+    The sum's row is weighted like the pattern rows: measured on 64x64 camera scans,
+    weighting it √k (its noise is σ/√k) gains nothing for ROMP and costs FISTA 5 dB, its step
+    shrinking with the row's norm. Formed in place: at 128x128 and 100 % it is 1 GiB.
     """
-    signs, y = channels.signs, channels.differential[:, c]
     k, n = signs.shape
-    sum_row = basis.analyze_rows(np.ones((1, n), np.float32))[0]
-    values = np.append(y, channels.total[c]).astype(np.float32)
-    allowed = float(channels.residual_norms(settings.tol)[c])
+    A = np.empty((k + 1, n), np.float32)
+    basis.analyze_rows(signs, out=A[:k])
+    basis.analyze_rows(np.ones((1, n), np.float32), out=A[k:])
+    return A
+
+
+def _wavelet_solve(A: np.ndarray, values: np.ndarray, allowed: float, settings):
+    """One channel's coefficients from ``values`` = [y; Σx], leaving a residual of ``allowed``."""
+    k = len(A) - 1
     if settings.solver == "fista":
-        patterns = PatternOperator(signs)
-
-        def forward(x):
-            return np.append(patterns.forward(basis.adjoint(x)), sum_row @ x)
-
-        def adjoint(r):
-            return basis.forward(patterns.adjoint(r[:-1])) + r[-1] * sum_row
-
-        lipschitz = bernoulli_norm_bound(k, n) ** 2 + float(sum_row @ sum_row)
-        noise = allowed / np.sqrt(k)
-        solved = fista(forward, adjoint, lipschitz, values, noise, settings.max_iterations or 500)
+        lipschitz = bernoulli_norm_bound(k, A.shape[1]) ** 2 + float(A[k] @ A[k])
+        solved = fista(
+            lambda x: A @ x,
+            lambda r: A.T @ r,
+            lipschitz,
+            values,
+            allowed / np.sqrt(k),
+            settings.max_iterations or 500,
+        )
         return solved.coefficients, solved.iterations, solved.stopped, None
-    A = np.vstack([MeasurementOperator(PatternOperator(signs), basis).dense, sum_row])
     sparsity = settings.sparsity or max(1, k // 5)
     tol = min(allowed / max(np.linalg.norm(values), 1e-300), 0.999)
     if settings.solver == "romp":
