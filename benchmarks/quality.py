@@ -6,7 +6,7 @@ Bernoulli scans at 5-50 %, noise-free and with Gaussian reading noise at a photo
 files (flood sums and dark readings included); the oracle is the best k/5-term DB8
 approximation of the true image. pylops' FISTA in DB8 (with the same mean row, 300 iterations)
 runs on the noise-free camera image, its SplitBregman TV on that image at 10 % (both take
-tens of seconds a case).
+tens of seconds a case); OMP runs there at every ratio, elsewhere up to 25 %.
 Prints a table, writes a PNG plot, then one JSON line with every figure.
 
     pip install -e '.[bench]' && python benchmarks/quality.py [--images camera --ratios 0.1,0.4]
@@ -30,7 +30,10 @@ SIZE = 128
 RATIOS = (0.05, 0.1, 0.25, 0.4, 0.5)
 SNR_DB = 60.0
 PYLOPS_FISTA_ITERATIONS = 300
-PYLOPS_FISTA_CASES = ("camera", "off")
+FULL_CASE = ("camera", "off")
+"""image and noise on which every slow method runs at every ratio"""
+OMP_RATIO_LIMIT = 0.25
+"""elsewhere OMP runs up to this ratio: above it, one case takes minutes (k/5 iterations)"""
 PYLOPS_TV_CASE = ("camera", 0.1, "off")
 
 
@@ -83,6 +86,8 @@ def run_case(image: np.ndarray, name: str, ratio: float, noise: str, solvers, wo
     row: dict = {"image": name, "ratio": ratio, "noise": noise, "patterns": count}
     row["oracle_psnr"] = psnr(best_terms(image, count // 5), image)
     for solver in solvers:
+        if solver == "omp" and ratio > OMP_RATIO_LIMIT and (name, noise) != FULL_CASE:
+            continue
         started = time.perf_counter()
         result = reconstruct_single_pixel(acquisition, SinglePixelSettings(solver))
         row[f"{solver}_seconds"] = time.perf_counter() - started
@@ -90,7 +95,7 @@ def run_case(image: np.ndarray, name: str, ratio: float, noise: str, solvers, wo
     y = acquisition.differential()
     total = float(np.mean(acquisition.positive + acquisition.negative))
     started = time.perf_counter()
-    if (name, noise) == PYLOPS_FISTA_CASES:
+    if (name, noise) == FULL_CASE:
         row["pylops_fista_psnr"] = psnr(pylops_fista(signs, y, total, image.shape), image)
         row["pylops_fista_seconds"] = time.perf_counter() - started
     if (name, ratio, noise) == PYLOPS_TV_CASE:
@@ -111,11 +116,12 @@ def plot(rows: list[dict], solvers, path: Path) -> None:
     for axis, name in zip(axes[0], images, strict=True):
         for noise, style in (("off", "-"), ("on", "--")):
             chosen = [r for r in rows if r["image"] == name and r["noise"] == noise]
-            ratios = [100 * r["ratio"] for r in chosen]
             for key in [*solvers, "pylops_fista", "oracle"]:
-                values = [r[f"{key}_psnr"] for r in chosen if f"{key}_psnr" in r]
-                if len(values) < len(chosen):
+                shown = [r for r in chosen if f"{key}_psnr" in r]
+                if not shown:
                     continue
+                ratios = [100 * r["ratio"] for r in shown]
+                values = [r[f"{key}_psnr"] for r in shown]
                 label = f"{key}{'' if noise == 'off' else f' ({SNR_DB:.0f} dB SNR)'}"
                 axis.plot(ratios, values, style, marker="o", markersize=3, label=label)
         axis.set(title=f"{name} {SIZE}x{SIZE}", xlabel="patterns (% of pixels)", ylabel="PSNR dB")
@@ -150,7 +156,10 @@ def main() -> None:
                     row = run_case(image, name, ratio, noise, solvers, Path(workdir))
                     rows.append(row)
                     cells = " | ".join(
-                        f"{row[f'{c}_psnr']:>15.2f} {row[f'{c}_seconds']:>6.2f}" for c in columns
+                        f"{row[f'{c}_psnr']:>15.2f} {row[f'{c}_seconds']:>6.2f}"
+                        if f"{c}_psnr" in row
+                        else f"{'-':>15} {'-':>6}"
+                        for c in columns
                     )
                     print(
                         f"{name:>7} {noise:>5} {ratio:>5.2f} | {cells} | "
@@ -166,7 +175,7 @@ def main() -> None:
     plot(rows, solvers, args.plot)
     print(f"plot: {args.plot}")
     best = [
-        max(row[f"{s}_psnr"] for s in solvers) - row["oracle_psnr"]
+        max(row[f"{s}_psnr"] for s in solvers if f"{s}_psnr" in row) - row["oracle_psnr"]
         for row in rows
         if row["ratio"] == 0.1 and row["noise"] == "off"
     ]
