@@ -63,7 +63,8 @@ def test_flood_check_flags_single_outliers_and_drift():
     assert any("pattern(s)" in w and "50" in w for w in check.warnings)
 
 
-def test_live_preview_reconstructs_the_scan_so_far(tmp_path, capsys):
+def test_live_preview_reconstructs_the_scan_so_far(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)  # no display: the PNG alone
     preview = tmp_path / "live.png"
     argv = ["--sensor", "sim://?scene=camera", "--patterns", "40", "--preview", "20"]
     _scan(tmp_path, "p.h5", *argv, "--preview-out", str(preview))

@@ -82,8 +82,8 @@ class Acquisition:
         self.check.add(index, up, down)
         for text in self.check.warnings[warned:]:
             bar.note(text)
-        if self.preview is not None and index < self.writer.count and self.preview.due(index + 1):
-            self.preview.update(self.writer)
+        if self.preview is not None:
+            self.preview.add(index, up, down)
 
     def _measure(self, grid: np.ndarray, index: int, half: str):
         """Show the half, wait the synchronisation delay, read it ``repeats`` times (averaged)."""

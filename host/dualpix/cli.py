@@ -75,7 +75,7 @@ def _build_parser() -> argparse.ArgumentParser:
         )
         parser_.add_argument("--repeats", type=int, help="readings per half, averaged")
         parser_.add_argument("--wait", type=float, help="ms from showing a frame to measuring")
-        parser_.add_argument("--preview", type=int, help="reconstruct every N patterns to a PNG")
+        parser_.add_argument("--preview", type=int, help="reconstruct every N: window + PNG")
         parser_.add_argument("--preview-out", type=Path, help="preview PNG (OUT.preview.png)")
         parser_.add_argument("--config", type=Path, help="scan settings in TOML; flags win")
         parser_.set_defaults(options_parser=parser_)
@@ -242,6 +242,7 @@ def _scan(args) -> dict:
         "dropped": summary.frames.dropped,
         "frames": summary.frames.as_dict(),
         "warnings": summary.loop.warnings,
+        "preview": summary.preview,
     }
 
 

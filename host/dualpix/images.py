@@ -14,8 +14,7 @@ def save_image(
 ) -> None:
     """Write ``image`` (h, w) or (h, w, 3) by the file's suffix.
 
-    PNG maps ``display_range`` (default: the 0.5th to 99.5th percentile) to 0..255, so one
-    bright outlier does not turn the picture black.
+    PNG maps ``display_range`` to 0..255 (:func:`display_bytes`).
     """
     path = Path(path)
     suffix = path.suffix.lower()
@@ -53,14 +52,22 @@ def _save_tiff(path: Path, image: np.ndarray) -> None:
 def _save_png(path: Path, image: np.ndarray, display_range: tuple[float, float] | None) -> None:
     from PIL import Image
 
+    Image.fromarray(display_bytes(image, display_range)).save(path)
+
+
+def display_bytes(
+    image: np.ndarray, display_range: tuple[float, float] | None = None
+) -> np.ndarray:
+    """``image`` as uint8 for viewing: ``display_range`` (default: the 0.5th to 99.5th
+    percentile) mapped to 0..255, so one bright outlier does not turn the picture black."""
+    image = np.asarray(image, dtype=np.float32)
     finite = image[np.isfinite(image)]
     if display_range is None:
         low, high = np.percentile(finite, [0.5, 99.5]) if finite.size else (0.0, 1.0)
     else:
         low, high = display_range
     scale = 255.0 / (high - low) if high > low else 0.0
-    pixels = np.clip((np.nan_to_num(image) - low) * scale, 0, 255).round().astype(np.uint8)
-    Image.fromarray(pixels).save(path)
+    return np.clip((np.nan_to_num(image) - low) * scale, 0, 255).round().astype(np.uint8)
 
 
 def load_image(path: str | Path) -> np.ndarray:

@@ -99,6 +99,8 @@ class ScanSummary:
     plan: ScanPlan
     loop: LoopReport
     frames: FrameStats
+    preview: dict | None = None
+    """where the live preview went: its PNG, its window's monitor (None: none), updates"""
 
 
 def scan_single_pixel(
@@ -221,12 +223,15 @@ def _scan(mode, plan, url, projector_spec, out: Path, options: ScanOptions) -> S
                 writer = _create(mode, plan, setup, placement, projector, sensor, out, options)
             with writer, ProgressBar("scan", options.progress) as bar:
                 resumed_from = writer.completed + writer.validation_completed
-                preview = None
-                if options.preview:
-                    preview_out = options.preview_out or out.with_suffix(".preview.png")
-                    preview = Preview(preview_out, options.preview)
-                loop = Acquisition(writer, plan.grid_shape, projector, sensor, options, preview)
-                report = loop.run(bar)
+                preview = _preview(options, out, writer, projector)
+                try:
+                    loop = Acquisition(writer, plan.grid_shape, projector, sensor, options, preview)
+                    report = loop.run(bar)
+                finally:
+                    if preview is not None:
+                        preview.close()
+                if preview is not None:
+                    report.warnings.extend(preview.warnings)
                 writer.flush()
                 measured, validated = writer.completed, writer.validation_completed
         finally:
@@ -234,8 +239,25 @@ def _scan(mode, plan, url, projector_spec, out: Path, options: ScanOptions) -> S
         frames = projector.timer.stats()
     seconds = time.perf_counter() - started
     return ScanSummary(
-        out, measured, validated, seconds, report.interrupted, resumed_from, plan, report, frames
+        out,
+        measured,
+        validated,
+        seconds,
+        report.interrupted,
+        resumed_from,
+        plan,
+        report,
+        frames,
+        preview.report() if preview is not None else None,
     )
+
+
+def _preview(options: ScanOptions, out: Path, writer, projector) -> Preview | None:
+    """The live preview, if asked for; its window keeps off the projector's monitor."""
+    if not options.preview:
+        return None
+    path = options.preview_out or out.with_suffix(".preview.png")
+    return Preview(path, options.preview, writer, getattr(projector, "monitor", None))
 
 
 def _create(mode, plan: ScanPlan, setup: _Setup, placement, projector, sensor, out, options):

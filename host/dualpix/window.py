@@ -78,6 +78,35 @@ def choose_monitor(glfw, wanted: str):
     )
 
 
+def create_gl_window(glfw, size: tuple[int, int], title: str, monitor=None, hints=()):
+    """A window (fullscreen on ``monitor`` if given) with a current OpenGL 3.3 core context.
+
+    EGL first, as offscreen uses: a GLX context refuses to become current on a thread that once
+    had an EGL one (Mesa), and one process may open both kinds.
+    """
+    glfw.default_window_hints()
+    for hint, value in (
+        (glfw.CONTEXT_VERSION_MAJOR, 3),
+        (glfw.CONTEXT_VERSION_MINOR, 3),
+        (glfw.OPENGL_PROFILE, glfw.OPENGL_CORE_PROFILE),
+        (glfw.OPENGL_FORWARD_COMPAT, True),
+        *hints,
+    ):
+        glfw.window_hint(hint, value)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        window = None
+        for api in (glfw.EGL_CONTEXT_API, glfw.NATIVE_CONTEXT_API):
+            glfw.window_hint(glfw.CONTEXT_CREATION_API, api)
+            window = window or glfw.create_window(*size, title, monitor, None)
+    if not window:
+        reason = str(caught[-1].message) if caught else "no reason given"
+        kind = "fullscreen " if monitor else ""
+        raise DualpixError(f"cannot open a {kind}OpenGL 3.3 window ({reason})")
+    glfw.make_context_current(window)
+    return window
+
+
 class WindowProjector(Projector):
     """Fullscreen on one monitor at its current mode; the frame is the monitor's size."""
 
@@ -108,27 +137,8 @@ class WindowProjector(Projector):
 
     def _open(self, monitor, width: int, height: int, simulated_clock: bool):
         glfw = self._glfw
-        for hint, value in (
-            (glfw.CONTEXT_VERSION_MAJOR, 3),
-            (glfw.CONTEXT_VERSION_MINOR, 3),
-            (glfw.OPENGL_PROFILE, glfw.OPENGL_CORE_PROFILE),
-            (glfw.OPENGL_FORWARD_COMPAT, True),
-            (glfw.AUTO_ICONIFY, False),
-            (glfw.REFRESH_RATE, glfw.DONT_CARE),
-        ):
-            glfw.window_hint(hint, value)
-        # EGL first, as offscreen uses: a GLX context refuses to become current on a thread
-        # that once had an EGL one (Mesa), and one process may open both kinds
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            window = None
-            for api in (glfw.EGL_CONTEXT_API, glfw.NATIVE_CONTEXT_API):
-                glfw.window_hint(glfw.CONTEXT_CREATION_API, api)
-                window = window or glfw.create_window(width, height, "dualpix", monitor, None)
-        if not window:
-            reason = str(caught[-1].message) if caught else "no reason given"
-            raise DualpixError(f"cannot open a fullscreen OpenGL 3.3 window ({reason})")
-        glfw.make_context_current(window)
+        hints = ((glfw.AUTO_ICONIFY, False), (glfw.REFRESH_RATE, glfw.DONT_CARE))
+        window = create_gl_window(glfw, (width, height), "dualpix", monitor, hints)
         glfw.swap_interval(0 if simulated_clock else 1)  # vsync, unless a simulated clock paces
         glfw.set_input_mode(window, glfw.CURSOR, glfw.CURSOR_HIDDEN)
         return window
