@@ -45,7 +45,7 @@ def run_demo(
     save_image(out_dir / "demo-reconstruction.png", result.image, (0.0, 1.0))
     print(
         f"scan {summary.seconds:.1f} s, reconstruction {seconds:.2f} s "
-        f"(ROMP, DB8, {result.sparsity} terms from {result.patterns_used} patterns): "
+        f"(total variation, {result.patterns_used} patterns): "
         f"PSNR {quality:.2f} dB -> {out_dir / 'demo-reconstruction.png'}"
     )
     return {
