@@ -70,9 +70,7 @@ def test_simulated_display_clock_paces_frames_and_a_slow_swap_is_a_dropped_frame
         assert projector.timer.stats().dropped >= stats.dropped + 2
 
 
-def test_a_host_waking_late_from_the_simulated_clock_is_not_a_dropped_frame(
-    on_xvfb, monkeypatch
-):
+def test_a_host_waking_late_from_the_simulated_clock_is_not_a_dropped_frame(on_xvfb, monkeypatch):
     import time
     from types import SimpleNamespace
 

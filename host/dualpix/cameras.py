@@ -5,7 +5,9 @@ Summing its pixels makes it a single-pixel sensor (:class:`IntegratedCamera`), a
 does when it integrates the camera into one detector.
 """
 
+import math
 import re
+from contextlib import suppress
 from pathlib import Path
 from typing import Protocol
 from urllib.parse import parse_qsl, unquote, urlsplit
@@ -16,6 +18,11 @@ from dualpix.errors import DualpixError
 from dualpix.images import load_image
 
 FOLDER_SUFFIXES = (".npy", ".tif", ".tiff", ".png")
+LOG2_EXPOSURE_BACKENDS = ("DSHOW", "MSMF")
+"""OpenCV backends whose CAP_PROP_EXPOSURE is log2 of seconds"""
+EXPOSURE_TOLERANCE = 0.25
+"""how far a read-back exposure may be from the one asked for (drivers round to their steps;
+the merge uses what was read back)"""
 
 
 class Camera(Protocol):
@@ -79,16 +86,28 @@ class FolderCamera:
 
     Names: ``dark.EXT``, ``flood.EXT``, and ``positive-NNNNNN.EXT`` / ``negative-NNNNNN.EXT``
     with the pattern index in six digits (validation patterns continue the numbering after
-    the scan's), EXT one of .npy, .tif, .tiff, .png.
+    the scan's), EXT one of .npy, .tif, .tiff, .png. Bracketed takes (``exposures=``) add the
+    multiplier: ``positive-000012-x4.png``.
     """
+
+    saturation_level = 1.0
+    """the top code of 8- and 16-bit images as read; float images are taken on that scale"""
 
     def __init__(self, folder: Path):
         if not folder.is_dir():
             raise DualpixError(f"camera folder {folder}: no such directory")
         self.folder = folder
+        self.exposure: float | None = None
+
+    def set_exposure(self, multiplier: float) -> float:
+        """Read the takes at ``multiplier`` from now on (``STEM-xMULTIPLIER.EXT``)."""
+        self.exposure = multiplier
+        return multiplier
 
     def measure(self, pattern_index: int, half: str) -> np.ndarray:
         stem = half if half in ("dark", "flood") else f"{half}-{pattern_index:06d}"
+        if self.exposure is not None:
+            stem += f"-x{self.exposure:g}"
         for suffix in FOLDER_SUFFIXES:
             path = self.folder / f"{stem}{suffix}"
             if path.is_file():
@@ -110,9 +129,12 @@ class OpenCVCamera:
 
     ``exposure`` is set where the driver allows it and the outcome recorded; ``flush`` frames
     are discarded before each image so the one kept was exposed after the frame was shown.
+    Bracketing sets multiples of that exposure (or of the driver's own) and reads each back.
     """
 
     READ_ATTEMPTS = 3
+    saturation_level = 1.0
+    """the top code (255 or 65535) as read"""
 
     def __init__(self, source: str, options: dict[str, str]):
         try:
@@ -139,6 +161,35 @@ class OpenCVCamera:
             value = _option_float(options, "exposure")
             self.exposure_applied = bool(self._capture.set(cv2.CAP_PROP_EXPOSURE, value))
         self.source = source
+        self.backend = self._capture.getBackendName()
+        self._base_exposure = self._capture.get(cv2.CAP_PROP_EXPOSURE)
+        """what bracketing multiplies: the exposure set above, else the driver's at opening"""
+
+    def set_exposure(self, multiplier: float) -> float:
+        """Expose ``multiplier`` times the base exposure and read it back; returns the
+        multiplier the driver reports. CAP_PROP_EXPOSURE is log2 seconds on DirectShow and
+        Media Foundation, linear (V4L2: 100 µs units) elsewhere."""
+        cv2, base, name = self._cv2, self._base_exposure, f"camera://opencv/{self.source}"
+        logarithmic = self.backend in LOG2_EXPOSURE_BACKENDS
+        if self.exposure_applied is not False and not logarithmic and base <= 0:
+            raise DualpixError(
+                f"{name}: {self.backend} reports no exposure ({base:g}) to bracket around; give "
+                "exposure=VALUE in the driver's units (a video file cannot be bracketed)"
+            )
+        value = base + math.log2(multiplier) if logarithmic else base * multiplier
+        if self.exposure_applied is False or not self._capture.set(cv2.CAP_PROP_EXPOSURE, value):
+            raise DualpixError(
+                f"{name}: {self.backend} does not set the exposure (CAP_PROP_EXPOSURE); drop "
+                "exposures=, or bracket into a camera://folder of takes named …-xMULTIPLIER"
+            )
+        reported = self._capture.get(cv2.CAP_PROP_EXPOSURE)
+        actual = 2.0 ** (reported - base) if logarithmic else reported / base
+        if not abs(actual / multiplier - 1.0) <= EXPOSURE_TOLERANCE:
+            raise DualpixError(
+                f"{name}: exposure {value:g} was asked for, {self.backend} reports {reported:g}; "
+                "turn the camera's auto exposure off, or choose exposures= it can take"
+            )
+        return actual
 
     def measure(self, pattern_index: int, half: str) -> np.ndarray:
         for _ in range(self.flush):
@@ -223,9 +274,11 @@ class HdrCamera:
     """Exposure bracketing merged into one high-dynamic-range image per frame.
 
     Each frame is taken at every exposure multiplier; per pixel, the unsaturated takes are
-    divided by their exposure and averaged with weights proportional to the exposure (longer
-    takes carry more signal over the same read noise). A pixel saturated in every take keeps
-    its shortest take's value and is counted. The result is in the units of exposure 1.
+    divided by their exposure (as the camera reports it took it) and averaged with weights
+    proportional to the exposure (longer takes carry more signal over the same read noise). A
+    pixel saturated in every take keeps its shortest take's value and is counted. The result
+    is in the units of exposure 1. Every exposure is set once on opening, so a camera that
+    cannot take them stops the scan before it starts.
     """
 
     def __init__(self, camera, exposures: list[float]):
@@ -233,6 +286,8 @@ class HdrCamera:
             raise DualpixError("this camera cannot change its exposure; drop exposures=")
         self.camera = camera
         self.exposures = exposures
+        for exposure in exposures:
+            camera.set_exposure(exposure)
         # float32 images round the top code down a hair: compare with a little room
         level = float(getattr(camera, "saturation_level", 0.0) or 0.0)
         self.saturation_level = level * (1 - 1e-6)
@@ -241,8 +296,8 @@ class HdrCamera:
     def measure(self, pattern_index: int, half: str) -> np.ndarray:
         total = weight = None
         shortest = None
-        for exposure in self.exposures:
-            self.camera.set_exposure(exposure)
+        for asked in self.exposures:
+            exposure = self.camera.set_exposure(asked)
             take = np.asarray(self.camera.measure(pattern_index, half), dtype=np.float64)
             usable = (
                 take < self.saturation_level if self.saturation_level else np.ones(take.shape, bool)
@@ -251,7 +306,6 @@ class HdrCamera:
             total = w * take / exposure if total is None else total + w * take / exposure
             weight = w if weight is None else weight + w
             shortest = take / exposure if shortest is None else shortest
-        self.camera.set_exposure(1.0)
         lost = weight == 0
         self.saturated_pixels += int(lost.sum())
         merged = np.where(lost, shortest, total / np.where(lost, 1.0, weight))
@@ -265,4 +319,7 @@ class HdrCamera:
         return {**self.camera.describe(), "exposures": ",".join(f"{e:g}" for e in self.exposures)}
 
     def close(self) -> None:
+        """Leave the camera at its own exposure again."""
+        with suppress(DualpixError):
+            self.camera.set_exposure(1.0)
         self.camera.close()

@@ -66,10 +66,11 @@ class SimCamera:
         image = self.model.reading(light, self.full_scale, rng)
         return image.reshape(self.shape).astype(np.float32)
 
-    def set_exposure(self, multiplier: float) -> None:
+    def set_exposure(self, multiplier: float) -> float:
         """Expose ``multiplier`` times as long: the light of every pixel scales, the ADC's
         full scale does not (so bright pixels saturate, as in exposure bracketing)."""
         self.exposure = float(multiplier)
+        return self.exposure
 
     def ground_truth(self) -> dict[str, np.ndarray]:
         """The dual photograph (Tᵀ 1) per channel, for checking reconstructions."""
