@@ -13,6 +13,7 @@ import numpy as np
 from dualpix.checks import FloodCheck
 from dualpix.interrupts import stop_on_signals
 from dualpix.patterns import halves, unpack_signs
+from dualpix.synccheck import SyncCheck, watches_sync
 
 
 @dataclass
@@ -21,6 +22,8 @@ class LoopReport:
     saturated: int = 0
     """readings (after averaging repeats) at the sensor's saturation level"""
     suspect: int = 0
+    sync_mismatches: int | None = None
+    """patterns read while another frame's sync patch was up; None: no sync patch checked"""
     warnings: list[str] = field(default_factory=list)
 
 
@@ -37,6 +40,7 @@ class Acquisition:
         # float32 readings round the top code down a hair: compare with a little room
         self.saturation = float(getattr(sensor, "saturation_level", 0.0) or 0.0) * (1 - 1e-6)
         self.check = FloodCheck(writer.read_dataset("dark"), writer.read_dataset("flood"))
+        self.sync = SyncCheck() if watches_sync(projector, sensor) else None
         self.report = LoopReport()
 
     def run(self, bar) -> LoopReport:
@@ -67,6 +71,10 @@ class Acquisition:
         self.check.report_suspects()
         self.report.suspect = len(self.check.suspect)
         self.report.warnings = self.check.warnings
+        if self.sync is not None:
+            self.sync.report()
+            self.report.sync_mismatches = len(self.sync.mismatched)
+            self.report.warnings += self.sync.warnings
         return self.report
 
     @property
@@ -90,10 +98,17 @@ class Acquisition:
         self.projector.show(grid)
         if self.options.wait > 0:
             time.sleep(self.options.wait)
-        readings = [self.sensor.measure(index, half) for _ in range(self.options.repeats)]
+        readings = [self._read(index, half) for _ in range(self.options.repeats)]
         value = readings[0] if len(readings) == 1 else np.mean(readings, axis=0)
         if self.saturation and np.max(value) >= self.saturation:
             self.report.saturated += 1
+        return value
+
+    def _read(self, index: int, half: str):
+        """One reading, and the sync detector's with it where there is one."""
+        value = self.sensor.measure(index, half)
+        if self.sync is not None:
+            self.sync.add(index, self.projector.sync_on, self.sensor.sync_level)
         return value
 
     def _status(self, rate: float) -> str:

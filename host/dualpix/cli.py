@@ -239,6 +239,7 @@ def _scan(args) -> dict:
         "interrupted": summary.interrupted,
         "saturated": summary.loop.saturated,
         "suspect": summary.loop.suspect,
+        "sync_mismatches": summary.loop.sync_mismatches,
         "dropped": summary.frames.dropped,
         "frames": summary.frames.as_dict(),
         "warnings": summary.loop.warnings,

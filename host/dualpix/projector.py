@@ -61,6 +61,9 @@ class ProjectorSettings:
     channel: str = "white"
     clock: float = 0.0
     """Hz of a simulated vsync that paces a window's frames; 0: the display's own"""
+    sync: int = 0
+    """side in projector pixels of the sync patch in the frame's top left corner, lit on odd
+    frames and dark on even ones; 0: none"""
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.black < self.white <= 1.0):
@@ -76,17 +79,21 @@ class ProjectorSettings:
             )
         if not (0.0 <= self.clock <= 10000.0):
             raise DualpixError(f"projector clock={self.clock} must be 0..10000 Hz")
+        if not (0 <= self.sync <= 1024) or self.sync != int(self.sync):
+            raise DualpixError(f"projector sync={self.sync} must be a patch side of 0..1024 pixels")
 
     @classmethod
     def from_query(cls, query: str, spec: str) -> "ProjectorSettings":
-        """``black=…&white=…&gamma=…&channel=r|g|b|white&clock=HZ`` from a projector spec."""
+        """``black=…&white=…&gamma=…&channel=r|g|b|white&clock=HZ&sync=PIXELS`` from a
+        projector spec."""
         given: dict = {}
         for key, value in parse_qsl(query, keep_blank_values=True):
             if key == "channel":
                 given[key] = value
-            elif key in ("black", "white", "gamma", "clock"):
+            elif key in ("black", "white", "gamma", "clock", "sync"):
                 try:
-                    given[key] = float(value)
+                    number = float(value)
+                    given[key] = int(number) if key == "sync" and number.is_integer() else number
                 except ValueError:
                     raise DualpixError(
                         f"projector {spec!r}: {key}={value!r} is not a number"
@@ -94,7 +101,7 @@ class ProjectorSettings:
             else:
                 raise DualpixError(
                     f"projector {spec!r}: option {key!r} is unknown; "
-                    "use black, white, gamma, channel, clock"
+                    "use black, white, gamma, channel, clock, sync"
                 )
         return cls(**given)
 
@@ -128,6 +135,8 @@ class Projector:
         self._texture = None
         self.placement: Placement | None = None
         self.frames_shown = 0
+        self.sync_on = False
+        """whether the last frame shown had its sync patch lit"""
         self.shown_at = 0.0
         """``time.perf_counter()`` when the last frame was shown (a simulated display's latency
         counts from there)"""
@@ -143,7 +152,14 @@ class Projector:
             self.frame_shape = (gh * AUTO_CELL, gw * AUTO_CELL)
         height, width = self.frame_shape
         bounds = region or (0, 0, width, height)
-        self.placement = Placement.within(self.frame_shape, grid_shape, bounds)
+        placement = Placement.within(self.frame_shape, grid_shape, bounds)
+        x, y, _, _ = placement.region
+        if self.settings.sync and x < self.settings.sync and y < self.settings.sync:
+            raise DualpixError(
+                f"projector sync patch ({self.settings.sync} pixels, top left) overlaps the "
+                f"pattern region {placement.region}; place the grid clear of it with --region"
+            )
+        self.placement = placement
         if self._fbo is None:
             frame = self._ctx.texture((width, height), 1, dtype="f1")
             self._fbo = self._ctx.framebuffer(color_attachments=[frame])
@@ -183,8 +199,20 @@ class Projector:
         self._fbo.use()
         self._fbo.clear(0.0, 0.0, 0.0, 1.0)
 
+    @property
+    def sync_region(self) -> tuple[int, int, int, int] | None:
+        """The sync patch (x, y, width, height in projector pixels), if there is one."""
+        side = self.settings.sync
+        return (0, 0, side, side) if side else None
+
     def _shown(self) -> None:
-        """Present the frame, count it, time it, and hand it to the publish hook."""
+        """Light or darken the sync patch, present the frame, count it, time it, and hand it
+        to the publish hook."""
+        if self.settings.sync:
+            self.sync_on = self.frames_shown % 2 == 0  # frames count from 1: odd ones lit
+            side, level = self.settings.sync, float(self.sync_on)
+            viewport = (0, self.frame_shape[0] - side, side, side)
+            self._fbo.clear(level, level, level, 1.0, viewport=viewport)
         ready = time.perf_counter()
         self.shown_at = self._do_present()
         self.frames_shown += 1

@@ -116,10 +116,21 @@ class SimPhotodiode:
         seed: int = 0,
         display: VirtualDisplay | None = None,
         repeats: bool = False,
+        sync: bool = False,
     ):
         """``repeats``: number back-to-back readings of one frame (the scan's ``--repeats``);
-        off for the virtual board, whose retries must read exactly what the first try did."""
+        off for the virtual board, whose retries must read exactly what the first try did.
+        ``sync``: a second detector on the projector's sync patch (``sync_level``)."""
         self.screen = screen
+        self.sync_detector = sync
+        self.sync_region = getattr(screen, "sync_region", None) if sync else None
+        if sync and self.sync_region is None:
+            raise SimUrlError(
+                "sim:// sync=1 watches the projector's sync patch; give the projector one "
+                "(e.g. offscreen:320x240?sync=8 with --region clear of it)"
+            )
+        self.sync_level: float | None = None
+        """the sync detector's reading taken with the last measurement (patch light, 0..1)"""
         self.model = model
         self.seed = seed
         self.display = display or VirtualDisplay(DisplayModel(), seed)
@@ -145,7 +156,13 @@ class SimPhotodiode:
         # an elementwise product and sum, not BLAS: BLAS threads contend with the GL driver's
         frame = self.screen.read_frame()
         light = float(np.multiply(frame, self._reflectance).sum()) * self._per_cell
-        light = self.display.observe(*frame_clock(self.screen), light)
+        if self.sync_region is None:
+            light = self.display.observe(*frame_clock(self.screen), light)
+        else:  # both detectors see the same display: the patch is late exactly when the scene is
+            x, y, width, height = self.sync_region
+            patch = float(frame[y : y + height, x : x + width].mean())
+            both = self.display.observe(*frame_clock(self.screen), np.array([light, patch]))
+            light, self.sync_level = float(both[0]), float(both[1])
         repeat = self._repeat(pattern_index, half) if self._repeat else 0
         rng = noise_generator(self.model, self.seed, pattern_index, half, repeat)
         return float(self.model.reading(light, self.full_scale, rng))
@@ -162,10 +179,14 @@ def open_sim_photodiode(query: str, screen) -> SimPhotodiode:
     params = parse_query(query)
     scene = params.pop("scene", "camera")
     channel = params.pop("channel", None)
+    sync = params.pop("sync", "0")
+    if sync not in ("0", "1"):
+        raise SimUrlError(f"sim:// sync={sync!r} must be 0 or 1 (a detector on the sync patch)")
     model, seed = take_model(params, "sim://", PhotodiodeModel.realistic())
     display = take_display(params, "sim://", parse_number, seed)
-    reject_unknown(params, "sim://", ("scene", "channel", *DISPLAY_FIELDS))
-    return SimPhotodiode(load_scene(scene, channel), screen, model, seed, display, repeats=True)
+    reject_unknown(params, "sim://", ("scene", "channel", "sync", *DISPLAY_FIELDS))
+    scene = load_scene(scene, channel)
+    return SimPhotodiode(scene, screen, model, seed, display, repeats=True, sync=sync == "1")
 
 
 def frame_clock(screen) -> tuple[int, float]:
