@@ -306,7 +306,10 @@ def _table(header: str) -> list[list[str]]:
 
 
 def test_docs_board_options_table_matches_the_code():
-    documented = {row[0].strip("`"): float(row[1]) for row in _table("option")}
+    documented = {
+        row[0].strip("`"): row[1].strip("`") if row[1].startswith("`") else float(row[1])
+        for row in _table("option")
+    }
     defaults = BoardSettings()
     in_code = {
         name: getattr(defaults, name) if name != "timeout_ms" else defaults.timeout * 1000

@@ -40,7 +40,21 @@ HEADER_ERRORS = (P.E_CRC, P.E_FRAMING, P.E_OVERSIZE, P.E_VERSION)
 """ERROR codes the board sends as events: it saw a damaged frame, whose sequence it cannot
 know."""
 RETRYABLE_ERRORS = (P.E_TYPE, P.E_LENGTH, P.E_PAYLOAD, P.E_INTERNAL)
-BOARD_OPTIONS = ("integration_us", "settle_us", "samples", "timeout_ms", "retries", "reconnect_s")
+BOARD_OPTIONS = (
+    "integration_us",
+    "settle_us",
+    "samples",
+    "timeout_ms",
+    "retries",
+    "reconnect_s",
+    "trigger",
+)
+TRIGGERS = {
+    "host": (P.TRIGGER_HOST, P.EDGE_RISING),
+    "rising": (P.TRIGGER_EDGE, P.EDGE_RISING),
+    "falling": (P.TRIGGER_EDGE, P.EDGE_FALLING),
+}
+"""``trigger=``: a MEASURE per reading, or one stream point per edge of the frame sync"""
 SCHEMES = ("serial", "hid")
 
 
@@ -64,8 +78,16 @@ class BoardSettings:
     """further attempts per request after the first"""
     reconnect_s: float = 5.0
     """how long a port that went away may stay away"""
+    trigger: str = "host"
+    """what starts a measurement: a MEASURE (host), or each rising or falling edge of the
+    projector's frame sync on the board's trigger input"""
 
     def __post_init__(self) -> None:
+        if self.trigger not in TRIGGERS:
+            raise DualpixError(
+                f"trigger={self.trigger!r} is unknown; use {', '.join(TRIGGERS)} "
+                "(rising or falling: the edge of the projector's frame sync)"
+            )
         if not (0 <= self.integration_us <= 1_000_000 and 0 <= self.settle_us <= 1_000_000):
             raise DualpixError("integration_us and settle_us must be 0..1000000")
         if not (1 <= self.samples <= 65535):
@@ -158,6 +180,8 @@ class Board:
         self._connected_once = False
         self._resync = True
         self._failure: str | None = None
+        self.streams = 0
+        """stream starts (trigger edge mode); a second one would restart the edge count"""
 
     # -- public ----------------------------------------------------------------------------
 
@@ -194,6 +218,37 @@ class Board:
 
         return self._run(action)
 
+    def triggered(self, edge: int) -> Reading:
+        """The stream point of trigger edge number ``edge`` (counted from 0 since the stream
+        started), as pattern ``edge`` with HALF_NONE; earlier points, never asked for, are
+        dropped. Nothing is retried: the edge has passed."""
+        s = self.settings
+        timeout = s.timeout + (s.settle_us + s.integration_us) / 1e6
+
+        def action():
+            deadline = time.monotonic() + timeout
+            while True:
+                while self._inbox:
+                    reading = self._stream_item(self._inbox.popleft(), edge)
+                    if reading is not None:
+                        return reading
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self.stats.timeouts += 1
+                    raise self._fail(
+                        f"{self.port}: no triggered measurement of edge {edge} within "
+                        f"{timeout:g} s; check that the projector's frame sync drives the "
+                        "board's trigger input and the trigger= edge (docs/hardware.md)"
+                    )
+                try:
+                    data = self.link.read(left)
+                except LinkError as error:
+                    raise _Lost(str(error)) from None
+                if data:
+                    self._inbox.extend(self._decoder.feed(data))
+
+        return self._run(action)
+
     def ping(self, token: int = 0) -> int:
         """PING/PONG; the board's clock in µs."""
 
@@ -204,6 +259,8 @@ class Board:
         return self._run(action)
 
     def close(self) -> None:
+        if self.streams and self.state is BoardState.READY:
+            self._send_quietly(P.STREAM_STOP, ())  # back to host mode for the next host
         self.link.close()
         if self.state is not BoardState.FAILED:
             self.state = BoardState.DISCONNECTED
@@ -275,11 +332,22 @@ class Board:
 
     def _configure(self) -> None:
         s = self.settings
-        wanted = (s.integration_us, s.settle_us, s.samples, P.TRIGGER_HOST, P.EDGE_RISING)
+        mode, edge = TRIGGERS[s.trigger]
+        if mode == P.TRIGGER_EDGE and self.streams:
+            raise self._fail(
+                f"{self.port}: the board restarted (rebooted or reconnected) during a triggered "
+                "scan, so its edge count began again; resume the scan"
+            )
+        wanted = (s.integration_us, s.settle_us, s.samples, mode, edge)
         message = self._exchange(
             P.CONFIGURE, wanted, P.CONFIG, check=lambda m: tuple(m.fields) == wanted
         )
         self.config = message.as_dict()
+        if mode == P.TRIGGER_EDGE:
+            self._exchange(
+                P.STREAM_START, (0, 0), P.ACK, check=lambda m: m.fields[0] == P.STREAM_START
+            )
+            self.streams += 1
         self._configured = True
 
     def _fail(self, message: str) -> DualpixError:
@@ -408,6 +476,28 @@ class Board:
         self._note_old(seq)
         return None
 
+    def _stream_item(self, item, edge: int) -> Reading | None:
+        """The Reading if ``item`` is edge ``edge``'s stream point; None to keep waiting."""
+        if isinstance(item, P.BadFrame):
+            self.stats.bad_frames += 1
+            return None
+        if item.type == P.INFO and self._configured:
+            self.stats.reboots += 1
+            raise _Rebooted()
+        if item.type == P.ERROR:
+            self.stats.device_errors += 1
+            return None
+        if item.type != P.STREAM_DATA or item.fields[0] < edge:
+            self.stats.stray += 1  # a point of a frame no reading asked for, or no point
+            return None
+        if item.fields[0] > edge:
+            raise self._fail(
+                f"{self.port}: the board counted trigger edge {item.fields[0]} while the host "
+                f"had shown frames up to edge {edge}: extra edges on the trigger input; check "
+                "its wiring and the trigger= edge (docs/hardware.md)"
+            )
+        return Reading(edge, P.HALF_NONE, *item.fields[1:], item.seq)
+
     def _note_old(self, seq: int) -> None:
         answered = self._sent.get(seq)
         if answered is None:
@@ -444,6 +534,11 @@ class BoardSensor:
     With a virtual board (INFO names ``screen=...``) the sensor publishes the host projector's
     frames to that screen, so the board measures what the projector shows. ``record`` keeps
     (pattern, half, sequence) of every accepted measurement in ``accepted``.
+
+    With ``trigger=rising|falling`` every frame the projector shows is one edge of its frame
+    sync, and the board measures at that edge: a reading is the stream point of the edge of the
+    frame on the screen now (the frames shown since the stream started), so it cannot belong to
+    another frame.
     """
 
     kind = "dualpix-board"
@@ -459,8 +554,16 @@ class BoardSensor:
         self._screen = screen
         self._screen_name: str | None = None
         self._publisher = None
+        self._measured_frame: int | None = None
+        if self.board.settings.trigger != "host" and not hasattr(screen, "frames_shown"):
+            raise DualpixError(
+                f"{self.port}: trigger= counts the projector's frames; open it with the scan's "
+                "projector (--projector)"
+            )
         try:
             self.board.connect()
+            self._first_frame = getattr(screen, "frames_shown", 0)
+            """the frames shown before the stream started: edge 0 is the next one"""
             self._attach_virtual_screen()
         except BaseException:
             self.close()
@@ -526,10 +629,24 @@ class BoardSensor:
             code = P.half_code(half)
         except ValueError:
             raise DualpixError(f"unknown half {half!r}; use one of {', '.join(P.HALVES)}") from None
-        reading = self.board.measure(pattern_index, code)
+        if self.board.settings.trigger == "host":
+            reading = self.board.measure(pattern_index, code)
+        else:
+            reading = self._triggered()
         if self.record:
             self.accepted.append((pattern_index, half, reading.seq))
         return reading.value / reading.samples * self.scale
+
+    def _triggered(self) -> Reading:
+        """The board's measurement at the edge of the frame the projector shows now."""
+        frame = self._screen.frames_shown
+        if frame == self._measured_frame:
+            raise DualpixError(
+                f"{self.port}: a triggered board measures each frame once, at its edge; scan "
+                "with --repeats 1 (samples= averages on the board)"
+            )
+        self._measured_frame = frame
+        return self.board.triggered(frame - self._first_frame - 1)
 
     def describe(self) -> dict:
         info = self.board.info or {}
@@ -544,6 +661,7 @@ class BoardSensor:
             "integration_us": settings.integration_us,
             "settle_us": settings.settle_us,
             "samples": settings.samples,
+            "trigger": settings.trigger,
         }
 
     def close(self) -> None:
@@ -570,6 +688,9 @@ def split_options(url: str, where: str) -> tuple[str, BoardSettings]:
             keep.append(item)
     values = {}
     for key, text in mine.items():
+        if key == "trigger":
+            values[key] = text
+            continue
         try:
             number = float(text) if key in ("timeout_ms", "reconnect_s") else int(text)
         except ValueError:

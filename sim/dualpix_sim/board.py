@@ -42,6 +42,8 @@ ADC_RATE = 500000
 TICKS_PERIOD = 1 << 30
 """The clock wraps like MicroPython's ticks on the Pico."""
 IDLE_S = 0.05
+TRIGGER_POLL_S = 0.0005
+"""How often a streaming board polls its trigger input (a frame's edge waits at most this)."""
 STEPS_PER_WAKE = 64
 MAX_OUTPUT = 1 << 16
 """Bytes held for a host that does not read; beyond this the oldest are dropped (as USB would)."""
@@ -150,6 +152,35 @@ class VirtualADC:
         return self._code
 
 
+class ScreenTrigger:
+    """The board's trigger input wired to the projector's frame sync: each frame the host
+    publishes to the virtual screen is one pulse, a rising and then a falling edge (as a DMD's
+    per-pattern trigger output), seen when the firmware polls it."""
+
+    def __init__(self, reader: ScreenReader):
+        self.reader = reader
+        self._handler = None
+        self._edge = P.EDGE_RISING
+        self._seen: int | None = None
+
+    def arm(self, edge: int, handler) -> None:
+        self._edge, self._handler = edge, handler
+        self._seen = self.reader.frame_number()
+
+    def disarm(self) -> None:
+        self._handler = None
+
+    def poll(self) -> None:
+        shown = self.reader.frame_number()
+        if self._handler is None or shown is None:
+            return
+        pulses = shown - (self._seen if self._seen is not None else shown)
+        self._seen = shown
+        edges = bool(self._edge & P.EDGE_RISING) + bool(self._edge & P.EDGE_FALLING)
+        for _ in range(max(pulses, 0) * edges):
+            self._handler()
+
+
 class _FirmwareLink:
     """The firmware's link: bytes from the pty (after the fault relay) in, frames out."""
 
@@ -188,6 +219,7 @@ class VirtualBoard:
         self.screen = screen or new_screen_name()
         self.reader = ScreenReader(self.screen)
         self.adc = VirtualADC(array, model or PhotodiodeModel(), seed, self.reader, record)
+        self.trigger = ScreenTrigger(self.reader)
         self.clock = HostClock()
         self.faults = faults if isinstance(faults, FaultPlan) else FaultPlan.parse(faults)
         self.link_path = os.fspath(link) if link is not None else None
@@ -275,7 +307,7 @@ class VirtualBoard:
         """Power on: a fresh firmware (default settings, unconfigured), which sends INFO."""
         self.adc.refresh()
         self.firmware = Firmware(
-            self.adc, self.clock, None, _FirmwareLink(self), name=self.info_name()
+            self.adc, self.clock, self.trigger, _FirmwareLink(self), name=self.info_name()
         )
         self._rx.clear()
         self.boots += 1
@@ -343,7 +375,8 @@ class VirtualBoard:
             self._flush()
 
     def _timeout(self, now: float) -> float:
-        due = [now + IDLE_S]
+        streaming = self.firmware is not None and self.firmware.streaming
+        due = [now + (TRIGGER_POLL_S if streaming else IDLE_S)]
         if self._late:
             due.append(min(t for t, _ in self._late))
         if self._held or self._stall_until > now:

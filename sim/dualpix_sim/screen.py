@@ -303,6 +303,13 @@ class ScreenReader:
                 return frame_no, self._copy
         return None
 
+    def frame_number(self) -> int | None:
+        """The number of the frame the host last wrote (without copying the frame), or None
+        with no screen: how the board's trigger input sees the projector's frame sync."""
+        if self._map is None:
+            return None
+        return struct.unpack_from("<Q", self._map.buf, FRAME_NO_AT)[0]
+
     def _detach(self) -> None:
         self._view = None
         self._copy = None
