@@ -106,24 +106,33 @@ def run_case(image: np.ndarray, name: str, ratio: float, noise: str, solvers, wo
 
 
 def plot(rows: list[dict], solvers, path: Path) -> None:
+    """One panel per image: a colour per method, solid noise-free, dashed noisy."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     images = sorted({row["image"] for row in rows}, key=IMAGES.index)
+    methods = [*solvers, "pylops_fista", "pylops_tv", "oracle"]
+    colours = dict(zip(methods, plt.get_cmap("tab10").colors, strict=False))
     figure, axes = plt.subplots(1, len(images), figsize=(5 * len(images), 4), squeeze=False)
     for axis, name in zip(axes[0], images, strict=True):
         for noise, style in (("off", "-"), ("on", "--")):
             chosen = [r for r in rows if r["image"] == name and r["noise"] == noise]
-            for key in [*solvers, "pylops_fista", "oracle"]:
+            for key in methods:
                 shown = [r for r in chosen if f"{key}_psnr" in r]
-                if not shown:
+                if not shown or (key == "oracle" and noise == "on"):
                     continue
-                ratios = [100 * r["ratio"] for r in shown]
-                values = [r[f"{key}_psnr"] for r in shown]
-                label = f"{key}{'' if noise == 'off' else f' ({SNR_DB:.0f} dB SNR)'}"
-                axis.plot(ratios, values, style, marker="o", markersize=3, label=label)
+                label = key if noise == "off" else f"{key} ({SNR_DB:.0f} dB SNR)"
+                axis.plot(
+                    [100 * r["ratio"] for r in shown],
+                    [r[f"{key}_psnr"] for r in shown],
+                    style,
+                    color=colours[key],
+                    marker="o",
+                    markersize=3,
+                    label=label,
+                )
         axis.set(title=f"{name} {SIZE}x{SIZE}", xlabel="patterns (% of pixels)", ylabel="PSNR dB")
         axis.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7)
