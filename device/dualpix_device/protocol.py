@@ -273,26 +273,29 @@ def crc16(data, crc=0xFFFF):
 
 
 def cobs_encode(data):
-    """Consistent-overhead byte stuffing: the result holds no zero byte (one extra per 254)."""
-    out = bytearray(b"\x00")
+    """Consistent-overhead byte stuffing: the result holds no zero byte (one extra per 254).
+
+    Encodes in place: a code byte goes in front and each zero becomes the distance to the next
+    one, found by ``find``, so the loop runs once per block rather than once per byte (several
+    times faster under MicroPython, where the board encodes every answer).
+    """
+    out = bytearray(1)
+    out.extend(data)
+    n = len(out)
     code_at = 0
-    code = 1
-    for byte in data:
-        if code == 0xFF:
-            out[code_at] = 0xFF
-            code_at = len(out)
-            out.append(0)
-            code = 1
-        if byte == 0:
-            out[code_at] = code
-            code_at = len(out)
-            out.append(0)
-            code = 1
-        else:
-            out.append(byte)
-            code += 1
-    out[code_at] = code
-    return bytes(out)
+    while True:
+        zero = out.find(b"\x00", code_at + 1)
+        if zero < 0:
+            zero = n
+        if zero - code_at >= 0xFF and (zero - code_at > 0xFF or zero < n):
+            # 254 bytes without a zero: a full block (code 0xFF, no zero implied), then a new one
+            zero = code_at + 0xFF
+            out = out[:zero] + b"\x00" + out[zero:]
+            n += 1
+        out[code_at] = zero - code_at
+        if zero == n:
+            return bytes(out)
+        code_at = zero
 
 
 def cobs_decode(data):
@@ -307,7 +310,6 @@ def cobs_decode(data):
     if not n:
         return b""
     out = bytearray(data)
-    full = None
     i = 0
     code = out[0]
     while True:
@@ -315,19 +317,16 @@ def cobs_decode(data):
         if end >= n:
             if end > n:
                 raise ValueError("code byte runs past the frame end")
-            break
-        following = out[end]
-        if code == 0xFF:
-            full = full or []
-            full.append(end)
+            return bytes(out[1:])
+        if code == 0xFF:  # a full block: the next code byte stands for no zero, and goes
+            code = out[end]
+            out = out[:end] + out[end + 1 :]  # (a MicroPython bytearray has no del)
+            n -= 1
+            i = end - 1
         else:
+            code = out[end]
             out[end] = 0
-        i = end
-        code = following
-    if full:
-        for at in reversed(full):  # rare; a MicroPython bytearray has no del
-            out = out[:at] + out[at + 1 :]
-    return bytes(out[1:])
+            i = end
 
 
 def pack_body(mtype, seq, fields=(), text=None):
