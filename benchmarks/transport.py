@@ -5,18 +5,21 @@ simulated card scene, noise-free. Measured in one run:
   - ``dualpix reconstruct`` as a whole command, default settings (ROMP 15 x 10, spatial basis):
     wall time and peak memory (max RSS of the process);
   - relighting error on the held-out patterns (``dualpix validate``);
-  - the reference: the straightforward port of the paper, one pixel at a time, correlating
-    with every cell each iteration and solving least squares afresh, timed on a sample of lit
-    pixels and extrapolated to all lit pixels.
+  - the reference: the straightforward port of the paper (spatial basis, ROMP 15 x 10), one
+    pixel at a time, correlating with every cell each iteration and solving least squares
+    afresh, timed on a random sample of lit pixels and extrapolated to all lit pixels. Its
+    relighting error on the held-out patterns is measured on that sample, and so is the
+    command's (from the transport it wrote), so the two errors compare like with like.
 Scenes: interreflection off and on; with it on, the DB8 basis (Eq. 9) is compared too.
-Prints a table, then one JSON line with every figure.
+The load average is printed with every row: timings on a shared machine are only as good as
+the load lets them be. Prints a table, then one JSON line with every figure.
 
     pip install -e . && python benchmarks/transport.py [--camera 256 --grid 256 --patterns 1000]
 """
 
 import argparse
 import json
-import resource
+import os
 import subprocess
 import sys
 import tempfile
@@ -25,13 +28,14 @@ from pathlib import Path
 
 import numpy as np
 
+from dualpix.lighttransport import load_transports
 from dualpix.patterns import bernoulli_signs, halves, pack_signs
 from dualpix.solvers import comparable_group
-from dualpix.store import AcquisitionWriter
+from dualpix.store import AcquisitionWriter, read_acquisition
 from dualpix_sim.transport_scene import make_scene
 
 HELD_OUT = 20
-REFERENCE_SAMPLE = 40
+REFERENCE_SAMPLE = 100
 BATCH = 50
 
 
@@ -55,27 +59,41 @@ def write_scan(path: Path, scene, count: int, seed: int = 1) -> None:
                     append(up[:, j].reshape(camera), down[:, j].reshape(camera))
 
 
+PEAK = """
+import resource, runpy, sys
+sys.argv = ["dualpix", *sys.argv[1:]]
+try:
+    runpy.run_module("dualpix", run_name="__main__")
+finally:
+    whose = (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
+    print(f"peak-kib {max(resource.getrusage(w).ru_maxrss for w in whose)}", file=sys.stderr)
+"""
+
+
 def run(command: list[str]) -> tuple[float, float, str]:
-    """Wall seconds, peak RSS in GiB and stdout of a dualpix command in its own process."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    """Wall seconds, peak RSS in GiB (its own and its children's) and stdout of a dualpix
+    command run in a fresh process."""
     started = time.perf_counter()
     done = subprocess.run(
-        [sys.executable, "-m", "dualpix", *command], check=True, capture_output=True, text=True
+        [sys.executable, "-c", PEAK, *command], capture_output=True, text=True, check=False
     )
     seconds = time.perf_counter() - started
-    peak = max(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, before) / 2**20
+    if done.returncode != 0:
+        raise SystemExit(f"dualpix {' '.join(command)} failed: {done.stderr.strip()}")
+    peak = int(done.stderr.strip().splitlines()[-1].split()[-1]) / 2**20
     return seconds, peak, done.stdout
 
 
-def reference_seconds_per_pixel(scene, count: int, seed: int = 1) -> float:
-    """The faithful port: full correlations and a fresh least-squares solve every iteration."""
+def reference(scene, count: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray, float]:
+    """The faithful port on a random sample of lit pixels: the sample, its rows of T and the
+    seconds per pixel. Full correlations and a fresh least-squares solve every iteration."""
     grid = scene.projector_shape
     signs = bernoulli_signs(seed, grid, count).astype(np.float64)
     lit = scene.lit_pixels()
     sample = np.random.default_rng(0).choice(lit, min(REFERENCE_SAMPLE, len(lit)), replace=False)
-    rows = scene.rows(sample)
+    rows = np.zeros((len(sample), signs.shape[1]))
     started = time.perf_counter()
-    for t in rows:
+    for row, t in zip(rows, scene.rows(sample), strict=True):
         y = signs @ t
         support: list[int] = []
         residual = y.copy()
@@ -89,7 +107,26 @@ def reference_seconds_per_pixel(scene, count: int, seed: int = 1) -> float:
             residual = y - signs[:, support] @ x
             if len(support) >= 150:
                 break
-    return (time.perf_counter() - started) / len(sample)
+        row[support] = x
+    return sample, rows, (time.perf_counter() - started) / len(sample)
+
+
+def held_out(scan: Path, sample: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The held-out patterns' positive halves (V, n) and the sample's photographs (V, s)."""
+    acquisition = read_acquisition(scan)
+    held = acquisition.validation
+    signs = held.signs(acquisition.pixels, np.int8)
+    lights = np.stack([halves(row, acquisition.pattern_shape)[0].ravel() for row in signs])
+    photos = held.positive.reshape(len(signs), -1)[:, sample] - acquisition.dark.ravel()[sample]
+    return lights.astype(np.float64), photos
+
+
+def relative_error(estimate: np.ndarray, measured: np.ndarray) -> float:
+    return float(np.linalg.norm(estimate - measured) / np.linalg.norm(measured))
+
+
+def load() -> float:
+    return os.getloadavg()[0]
 
 
 def main() -> None:
@@ -101,8 +138,9 @@ def main() -> None:
     cases = [("off", 0.0, "identity"), ("on", None, "identity"), ("on", None, "db8")]
     rows = []
     print(
-        f"{'interrefl.':>10} {'basis':>8} | {'lit px':>7} {'seconds':>8} {'peak GiB':>8} | "
-        f"{'relight err %':>13} {'PSNR dB':>8} | {'reference s':>11} {'speed-up':>8}"
+        f"{'interrefl.':>10} {'basis':>8} | {'lit px':>7} {'seconds':>8} {'peak GiB':>8} "
+        f"{'load':>5} | {'relight %':>9} {'sample %':>8} | {'reference s':>11} {'sample %':>8} "
+        f"{'speed-up':>8}"
     )
     with tempfile.TemporaryDirectory() as workdir:
         work = Path(workdir)
@@ -115,14 +153,21 @@ def main() -> None:
                 )
                 scan = work / f"scan-{label}.h5"
                 write_scan(scan, scene, args.patterns)
-                scenes[label] = (scene, scan, reference_seconds_per_pixel(scene, args.patterns))
-            scene, scan, reference = scenes[label]
+                sample, reference_rows, per_pixel = reference(scene, args.patterns)
+                lights, photos = held_out(scan, sample)
+                reference_error = relative_error(lights @ reference_rows.T, photos)
+                scenes[label] = (scene, scan, sample, lights, photos, per_pixel, reference_error)
+            scene, scan, sample, lights, photos, per_pixel, reference_error = scenes[label]
             out = work / f"T-{label}-{basis}.npz"
+            started_load = load()
             seconds, peak, _ = run(
                 ["reconstruct", str(scan), "--out", str(out), "--basis", basis, "--quiet"]
             )
             _, _, text = run(["validate", str(out), str(scan), "--json"])
             report = json.loads(text.strip().splitlines()[-1])
+            (transport,) = load_transports(out)
+            relit = np.stack([transport.relight(light).ravel()[sample] for light in lights])
+            ours = relative_error(relit, photos)
             lit = len(scene.lit_pixels())
             row = {
                 "interreflection": label,
@@ -130,16 +175,20 @@ def main() -> None:
                 "lit_pixels": lit,
                 "seconds": seconds,
                 "peak_gib": peak,
+                "load_average": max(started_load, load()),
                 "relight_error_pct": 100 * report["relative_error"],
                 "psnr_db": report["psnr_db"],
-                "reference_seconds": reference * lit,
-                "speedup": reference * lit / seconds,
+                "sample_error_pct": 100 * ours,
+                "reference_seconds": per_pixel * lit,
+                "reference_sample_error_pct": 100 * reference_error,
+                "speedup": per_pixel * lit / seconds,
             }
             rows.append(row)
             print(
-                f"{label:>10} {basis:>8} | {lit:>7} {seconds:>8.1f} {peak:>8.2f} | "
-                f"{row['relight_error_pct']:>13.2f} {row['psnr_db']:>8.2f} | "
-                f"{row['reference_seconds']:>11.0f} {row['speedup']:>7.1f}x",
+                f"{label:>10} {basis:>8} | {lit:>7} {seconds:>8.1f} {peak:>8.2f} "
+                f"{row['load_average']:>5.2f} | {row['relight_error_pct']:>9.2f} "
+                f"{row['sample_error_pct']:>8.2f} | {row['reference_seconds']:>11.0f} "
+                f"{row['reference_sample_error_pct']:>8.2f} {row['speedup']:>7.1f}x",
                 flush=True,
             )
     rounded = [{k: round(v, 3) if isinstance(v, float) else v for k, v in r.items()} for r in rows]

@@ -323,20 +323,3 @@ def test_identity_basis_dense_int8_patterns():
     result = romp(op.dense, y, 2 * s)
     assert _rel_error(result.coefficients, x) < 1e-6
 
-
-def test_checked_pursuit_returns_the_iterate_that_predicts_held_back_rows_best():
-    """With noise, pursuing to the full budget overfits; the check rows say where to stop."""
-    rng = np.random.default_rng(21)
-    n, s, k = 512, 8, 300
-    A = rng.choice([-1.0, 1.0], (k, n))
-    x = np.zeros(n)
-    x[rng.choice(n, s, replace=False)] = rng.uniform(1, 2, s) * rng.choice([-1, 1], s)
-    y = A @ x + rng.normal(0, 2.0, k)
-    fit, held = slice(0, 240), slice(240, k)
-    full = romp(A[fit], y[fit], 60, group_cap=4)
-    checked = romp(A[fit], y[fit], 60, group_cap=4, check=(A[held], y[held]))
-    assert checked.stopped == "check"
-    assert len(checked.support) < len(full.support)
-    held_error = [np.linalg.norm(y[held] - A[held] @ r.coefficients) for r in (full, checked)]
-    assert held_error[1] < held_error[0]
-    assert _rel_error(checked.coefficients, x) < _rel_error(full.coefficients, x)

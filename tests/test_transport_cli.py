@@ -53,7 +53,7 @@ def test_transport_file_is_scipy_csr_and_validates_on_held_out_patterns(reconstr
     assert main(["validate", str(transport), str(scan), "--json"]) == 0
     report = _json(capsys)
     assert report["patterns"] == 6
-    assert report["relative_error"] < 0.06  # measured 4.5 % (700 patterns for 2304 cells)
+    assert report["relative_error"] < 0.005  # measured 0.003 % (700 patterns for 2304 cells)
 
 
 def test_dual_image_of_the_text_card_is_readable(reconstructed, capsys):

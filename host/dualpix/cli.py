@@ -115,7 +115,15 @@ def _build_parser() -> argparse.ArgumentParser:
         "--tol", type=float, help="single-pixel relative residual (default: the noise level)"
     )
     rec.add_argument("--pool", type=int, help="transport: screening pool per pixel")
-    rec.add_argument("--workers", type=int, help="transport: processes (default: one per core)")
+    rec.add_argument(
+        "--workers", type=int, help="transport: solve on a local dask cluster of N processes"
+    )
+    rec.add_argument(
+        "--scheduler", help="transport: solve on the dask cluster at ADDRESS (tcp://host:8786)"
+    )
+    rec.add_argument(
+        "--device", help="transport: cpu (default: every core) or cuda (a GPU, with CuPy)"
+    )
     rec.add_argument("--quiet", action="store_true", help="no progress bar")
     rec.add_argument("--json", action="store_true", help="one JSON object as the last line")
 
@@ -295,8 +303,10 @@ def _reconstruct_image(args, acquisitions) -> dict:
             raise DualpixError(
                 f"--out {out}: unknown image type; use one of {', '.join(IMAGE_SUFFIXES)}"
             )
-    if args.pool is not None or args.workers is not None:
-        raise DualpixError("--pool and --workers apply to transport scans only")
+    if any(getattr(args, name) is not None for name in ("pool", "workers", "scheduler", "device")):
+        raise DualpixError(
+            "--pool, --workers, --scheduler and --device apply to transport scans only"
+        )
     settings = SinglePixelSettings(
         solver=args.solver or "tv",
         basis=args.basis,
@@ -343,6 +353,8 @@ def _reconstruct_transport(args, acquisition) -> dict:
             "max_iterations",
             "pool",
             "workers",
+            "scheduler",
+            "device",
         )
         if getattr(args, name) is not None
     }

@@ -14,8 +14,6 @@ import numpy as np
 from dualpix.errors import DualpixError
 
 Selector = Callable[[np.ndarray, int], np.ndarray]
-CHECK_PATIENCE = 2
-"""iterations without a better prediction of the held-back rows before a checked pursuit stops"""
 _PIVOT_FLOOR = 1e-10
 """a new column whose squared pivot is below this fraction of its norm² counts as dependent"""
 
@@ -60,7 +58,6 @@ def romp(
     group_cap: int | None = None,
     max_iterations: int | None = None,
     tol: float = 0.0,
-    check: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> PursuitResult:
     """Regularized OMP: add a comparable group of atoms per iteration.
 
@@ -79,7 +76,7 @@ def romp(
         cap = room if group_cap is None else min(group_cap, room)
         return top[comparable_group(correlations[top], cap)]
 
-    return _pursue(A, y, sparsity, select, max_iterations, tol, check)
+    return _pursue(A, y, sparsity, select, max_iterations, tol)
 
 
 def omp(
@@ -88,7 +85,6 @@ def omp(
     sparsity: int,
     max_iterations: int | None = None,
     tol: float = 0.0,
-    check: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> PursuitResult:
     """Orthogonal matching pursuit: the single most correlated atom per iteration."""
 
@@ -96,7 +92,7 @@ def omp(
         best = int(np.argmax(correlations))
         return np.array([best]) if correlations[best] > 0 else np.empty(0, dtype=np.intp)
 
-    return _pursue(A, y, sparsity, select, max_iterations, tol, check)
+    return _pursue(A, y, sparsity, select, max_iterations, tol)
 
 
 def _pursue(
@@ -106,16 +102,8 @@ def _pursue(
     select: Selector,
     max_iterations: int | None,
     tol: float,
-    check: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> PursuitResult:
-    """The shared engine; ``select(|Aᵀr| with the support zeroed, room left)`` picks new atoms.
-
-    With ``check`` = (A_c, y_c), measurements kept out of the fit, the pursuit returns the
-    iterate that predicts them best and stops once ``CHECK_PATIENCE`` iterations in a row
-    have not improved on it (cross-validation: Boufounos, Duarte and Baraniuk 2007). That
-    stops at the noise level the data really has, model mismatch included, not only the
-    noise a model of the sensor expects.
-    """
+    """The shared engine; ``select(|Aᵀr| with the support zeroed, room left)`` picks new atoms."""
     A = np.asarray(A)
     if A.dtype not in (np.float32, np.float64):
         A = A.astype(np.float64)
@@ -134,7 +122,6 @@ def _pursue(
     coefficients = np.empty(0)
     iterations = 0
     stopped = "budget"
-    best = (np.inf, 0, 0, coefficients)  # check error, iteration, support size, coefficients
     while factor.size < sparsity:
         if np.linalg.norm(residual) <= tol * y_norm:
             stopped = "tolerance"
@@ -151,18 +138,7 @@ def _pursue(
             break
         coefficients = factor.solve()
         residual = y - factor.columns @ coefficients.astype(A.dtype, copy=False)
-        if check is not None:
-            error = float(np.linalg.norm(check[1] - check[0][:, factor.support] @ coefficients))
-            if error < best[0]:
-                best = (error, iterations, factor.size, coefficients)
-            elif iterations - best[1] >= CHECK_PATIENCE:
-                stopped = "check"
-                break
     support = factor.support.copy()
-    if check is not None and best[2] < factor.size:
-        support, coefficients = support[: best[2]], best[3]
-        residual = y - factor.columns[:, : best[2]] @ coefficients.astype(A.dtype, copy=False)
-        stopped = "check"
     result = np.zeros(n)
     result[support] = coefficients
     return PursuitResult(result, support, iterations, float(np.linalg.norm(residual)), stopped)

@@ -1,0 +1,136 @@
+"""Where the blocks of a transport reconstruction are solved: here, or on a dask cluster.
+
+Every runner solves the same blocks with the same function (``BlockProblem.solve``), and a
+block's solution depends on nothing but the block, so the output does not depend on where, in
+which order or on how many workers it ran.
+"""
+
+import multiprocessing
+import os
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from dualpix.arrays import array_module, to_host
+from dualpix.screening import solve_block
+from dualpix.solvers.batched import Rule
+
+
+class BlockOutput(NamedTuple):
+    """Per pixel of a block (numpy): nonzero cells and values (first ``size[b]``), how it ended."""
+
+    cells: np.ndarray
+    values: np.ndarray
+    size: np.ndarray
+    iterations: np.ndarray
+    stopped: np.ndarray
+
+
+Task = tuple[Any, np.ndarray, np.ndarray]
+"""a block to solve: its key, its measurements y (B, k) float32 and tolerances (B,)"""
+Runner = Callable[[Iterable[Task]], Iterator[tuple[Any, BlockOutput]]]
+
+
+@dataclass
+class BlockProblem:
+    """What every block shares: Aᵀ (n x k float32), the basis layout and the solver settings."""
+
+    atoms: np.ndarray
+    layout: tuple[int, int]
+    rule: Rule
+    pool: int
+    check: float
+    device: str = "cpu"
+    _on_device: Any = field(default=None, init=False, repr=False, compare=False)
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_on_device": None}  # a GPU copy stays where it was made
+
+    def solve(self, y: np.ndarray, tol: np.ndarray) -> BlockOutput:
+        xp = array_module(self.device)
+        if self._on_device is None:
+            self._on_device = xp.asarray(self.atoms)
+        solution = solve_block(
+            self._on_device,
+            xp.asarray(y),
+            xp.asarray(tol),
+            self.layout,
+            self.rule,
+            self.pool,
+            self.check,
+            xp,
+        )
+        return BlockOutput(
+            *(
+                to_host(getattr(solution, name))
+                for name in ("cells", "values", "size", "iterations", "stopped")
+            )
+        )
+
+
+@contextmanager
+def open_runner(
+    problem: BlockProblem, workers: int | None = None, scheduler: str | None = None
+) -> Iterator[Runner]:
+    """A runner for ``problem``: on a dask cluster at ``scheduler``, on a local one of
+    ``workers`` processes, or (neither given) on this machine, one process per core."""
+    if workers is None and scheduler is None:
+        array_module(problem.device)  # a missing CuPy or GPU is reported before any work
+        yield _here(problem)
+        return
+    from dualpix.cluster import dask_runner
+
+    with dask_runner(problem, workers, scheduler) as run:
+        yield run
+
+
+_SHARED: BlockProblem | None = None
+"""the problem forked workers inherit from their parent (never pickled: Aᵀ is large)"""
+
+
+def _here(problem: BlockProblem) -> Runner:
+    """Blocks solved in order by forked processes, one per core, that share Aᵀ copy-on-write.
+
+    Processes, not threads: the batched pursuit makes many small numpy calls, which hold the
+    GIL, and two threads ran slower than one (measured on 2 cores). Each process keeps BLAS to
+    one thread, as dask workers do, so a block's arithmetic and result are the same wherever
+    it runs. A GPU is driven from this process alone.
+    """
+    count = os.cpu_count() or 1
+    forked = count > 1 and problem.device == "cpu"
+    forked &= "fork" in multiprocessing.get_all_start_methods()
+
+    def run(tasks: Iterable[Task]) -> Iterator[tuple[Any, BlockOutput]]:
+        global _SHARED
+        if not forked:
+            with _one_blas_thread():
+                yield from map(_solve, ((problem, *task) for task in tasks))
+            return
+        _SHARED = problem
+        try:
+            context = multiprocessing.get_context("fork")
+            with context.Pool(count, initializer=_one_blas_thread) as pool:
+                yield from pool.imap(_solve_shared, tasks)
+        finally:
+            _SHARED = None
+
+    return run
+
+
+def _one_blas_thread() -> Any:
+    """BLAS limited to one thread (until the returned limiter is left, if used as a context)."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def _solve(arguments: tuple[BlockProblem, Any, np.ndarray, np.ndarray]) -> tuple[Any, BlockOutput]:
+    problem, key, y, tol = arguments
+    return key, problem.solve(y, tol)
+
+
+def _solve_shared(task: Task) -> tuple[Any, BlockOutput]:
+    return _solve((_SHARED, *task))

@@ -1,0 +1,64 @@
+"""Transport on dask: the same blocks give the same file as the processes of this machine."""
+
+import numpy as np
+import pytest
+
+from dualpix.errors import DualpixError
+from dualpix.patterns import bernoulli_signs
+from dualpix.transport import TransportSettings, reconstruct_transport
+
+distributed = pytest.importorskip("dask.distributed")
+
+GRID = (32, 32)
+
+
+@pytest.fixture(scope="module")
+def problem():
+    """Noisy sparse rows: pursuits stop on noise, held-back rows and budgets alike."""
+    rng = np.random.default_rng(3)
+    signs = bernoulli_signs(5, GRID, 400).astype(np.float32)
+    truth = np.zeros((48, GRID[0] * GRID[1]))
+    for row in truth:
+        row[rng.choice(truth.shape[1], rng.integers(1, 30), replace=False)] = rng.uniform(0, 1)
+    measurements = signs.astype(np.float64) @ truth.T
+    noise = np.full(48, 0.05)
+    measurements += rng.normal(0, 0.05, measurements.shape)
+    return signs, measurements.astype(np.float32), noise
+
+
+def _same(first, second) -> None:
+    for name in ("data", "indices", "indptr"):
+        np.testing.assert_array_equal(getattr(first, name), getattr(second, name))
+
+
+def test_a_dask_cluster_gives_the_same_transport_as_this_machine(problem):
+    signs, measurements, noise = problem
+    settings = TransportSettings(block=8)
+    here = reconstruct_transport(signs, measurements, noise, GRID, settings).coefficients
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None
+    ) as cluster:
+        remote = TransportSettings(block=8, scheduler=cluster.scheduler_address)
+        there = reconstruct_transport(signs, measurements, noise, GRID, remote).coefficients
+    _same(here, there)
+
+
+def test_workers_start_a_local_cluster_of_processes(problem):
+    signs, measurements, noise = problem
+    here = reconstruct_transport(signs, measurements, noise, GRID, TransportSettings(block=16))
+    local = TransportSettings(block=16, workers=2)
+    there = reconstruct_transport(signs, measurements, noise, GRID, local)
+    _same(here.coefficients, there.coefficients)
+    assert here.stopped == there.stopped
+
+
+def test_an_unreachable_scheduler_is_one_line(problem, monkeypatch):
+    import dualpix.cluster
+
+    monkeypatch.setattr(dualpix.cluster, "CONNECT_SECONDS", 0.5)
+    signs, measurements, noise = problem
+    settings = TransportSettings(scheduler="tcp://127.0.0.1:9")
+    with pytest.raises(DualpixError, match=r"cannot reach the dask scheduler at tcp://127\.0"):
+        reconstruct_transport(signs, measurements, noise, GRID, settings)
+    with pytest.raises(DualpixError, match="not both"):
+        TransportSettings(workers=2, scheduler="tcp://127.0.0.1:9")

@@ -1,0 +1,88 @@
+"""The solver on another array module: CuPy on a GPU gives the numpy results (float32)."""
+
+import numpy as np
+import pytest
+
+from dualpix.arrays import array_module
+from dualpix.errors import DualpixError
+from dualpix.patterns import bernoulli_signs
+from dualpix.screening import solve_block
+from dualpix.solvers.batched import Rule
+from dualpix.transport import TransportSettings, reconstruct_transport
+
+GRID = (32, 32)
+CUPY_HAS = {
+    "abs", "all", "any", "arange", "argmax", "argpartition", "argsort", "asarray",
+    "broadcast_to", "concatenate", "cumsum", "diagonal", "eye", "flatnonzero", "float32",
+    "float64", "full", "inf", "int8", "int64", "matmul", "max", "minimum", "nonzero", "ones",
+    "pad", "searchsorted", "sqrt", "sum", "take", "take_along_axis", "where", "zeros",
+    "zeros_like",
+}  # fmt: skip
+"""what the solver may call on its array module: each is in CuPy's documented API"""
+
+
+class _Linalg:
+    cholesky, inv, solve = np.linalg.cholesky, np.linalg.inv, np.linalg.solve
+
+
+class CupyLike:
+    """numpy, restricted to what CuPy also offers (argsort takes no kind but 'stable')."""
+
+    linalg = _Linalg
+
+    def __getattr__(self, name: str):
+        if name not in CUPY_HAS:
+            raise AttributeError(f"the solver uses xp.{name}, which CuPy lacks")
+        return getattr(np, name)
+
+    @staticmethod
+    def argsort(values, axis=-1, kind=None):
+        assert kind in (None, "stable")
+        return np.argsort(values, axis=axis, kind="stable")
+
+
+def _problem(seed: int = 4):
+    rng = np.random.default_rng(seed)
+    signs = bernoulli_signs(seed, GRID, 300).astype(np.float32)
+    truth = np.zeros((40, GRID[0] * GRID[1]))
+    for row in truth:
+        row[rng.choice(truth.shape[1], rng.integers(1, 25), replace=False)] = rng.uniform(0.1, 1)
+    return signs, truth, (truth @ signs.T.astype(np.float64)).astype(np.float32)
+
+
+def test_the_solver_needs_only_what_cupy_has():
+    signs, _, y = _problem()
+    atoms = np.ascontiguousarray(signs.T)
+    arguments = (atoms, y, np.full(len(y), 1e-6), GRID, Rule("romp", 150, 15, 10), 300, 0.1)
+    expected = solve_block(*arguments, np)
+    restricted = solve_block(*arguments, CupyLike())
+    for name in ("cells", "values", "size", "stopped"):
+        np.testing.assert_array_equal(getattr(restricted, name), getattr(expected, name))
+
+
+def test_device_cuda_without_cupy_is_one_line():
+    try:
+        import cupy  # noqa: F401
+    except ImportError:
+        with pytest.raises(DualpixError, match=r"--device cuda needs CuPy: pip install"):
+            array_module("cuda")
+    else:
+        pytest.skip("CuPy is installed")
+    with pytest.raises(DualpixError, match="unknown device 'tpu'"):
+        TransportSettings(device="tpu")
+
+
+def test_cuda_gives_the_cpu_transport_to_float32_precision():
+    try:
+        array_module("cuda")
+    except DualpixError as error:
+        pytest.skip(str(error))
+    signs, truth, y = _problem()
+    results = [
+        reconstruct_transport(
+            signs, y.T.copy(), np.zeros(len(y)), GRID, TransportSettings(device=device)
+        ).coefficients.toarray()
+        for device in ("cpu", "cuda")
+    ]
+    np.testing.assert_allclose(results[1], results[0], atol=1e-4)
+    np.testing.assert_allclose(results[1], truth, atol=1e-4)
