@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dualpix.blas import blas_on_idle_cores
 from dualpix.errors import DualpixError
 from dualpix.noise import differential_noise
 from dualpix.operators import BASES, make_basis
@@ -149,6 +150,14 @@ def reconstruct_single_pixel(
                 f"{acquisitions[0].path}'s {shape}; channel passes must share the grid"
             )
     groups = _same_patterns([Channels.from_acquisition(a) for a in acquisitions])
+    with blas_on_idle_cores():
+        return _solve_groups(groups, shape, settings)
+
+
+def _solve_groups(
+    groups: list[Channels], shape: tuple[int, int], settings: SinglePixelSettings
+) -> SinglePixelResult:
+    """Each group of channels by the chosen solver, as one image."""
     images, iterations, stopped, sparsity = [], [], [], None
     for channels in groups:
         if settings.solver == "tv":

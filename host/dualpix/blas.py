@@ -1,0 +1,21 @@
+"""How many BLAS threads a reconstruction may use: the cores other processes leave idle.
+
+OpenBLAS's threads spin while they wait for each other, so on a busy machine a thread that
+waits for a core held by another process stalls the whole product: measured at load 5 on 2
+cores, ROMP on a 128x128 scan of 16,384 patterns took 171 s with 2 threads and 23 s with 1.
+"""
+
+import os
+
+from threadpoolctl import threadpool_limits
+
+
+def idle_cores() -> int:
+    """Cores this process may use less the 1-minute load average, at least 1."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, (cores or 1) - round(os.getloadavg()[0]))
+
+
+def blas_on_idle_cores() -> threadpool_limits:
+    """A context in which BLAS runs on the idle cores only."""
+    return threadpool_limits(limits=idle_cores(), user_api="blas")
