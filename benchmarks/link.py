@@ -10,8 +10,9 @@ read and written through the same SerialLink.
 Target: at least 2,000 MEASURE round trips per second and p99 under 2 ms, so the link never
 limits a 1 kHz DLP pattern rate. Prints a table, then one JSON line with every figure. The
 CPU time each process spent per round trip tells the code's own cost from waiting for a CPU;
-how idle the CPUs were, and how much time the hypervisor stole from this virtual machine
-(which the load average does not show), tell why latency can grow far beyond it (Linux).
+how much of the CPUs' time other processes used, and how much the hypervisor stole from this
+virtual machine (which the load average does not show), tell why latency can grow far beyond
+it (Linux).
 
     python benchmarks/link.py [--count 5000]
 """
@@ -97,14 +98,19 @@ def _cpu_ticks() -> tuple[int, int, int] | None:
     return sum(ticks), ticks[3] + ticks[4], ticks[7]
 
 
-def _machine(before, after) -> dict:
-    """Percentages of CPU time idle and stolen between two ``_cpu_ticks`` readings."""
-    if before is None or after is None or after[0] == before[0]:
-        return {"idle_pct": None, "steal_pct": None}
+def _machine(before, after, ours_s: float | None) -> dict:
+    """Shares of all CPUs' time between two ``_cpu_ticks`` readings, in %: what other processes
+    used (the busy time less ``ours_s``, this benchmark's own CPU time) and what the hypervisor
+    stole."""
+    if before is None or after is None or after[0] == before[0] or ours_s is None:
+        return {"others_pct": None, "steal_pct": None}
     total = after[0] - before[0]
+    stolen = after[2] - before[2]
+    busy = total - (after[1] - before[1]) - stolen
+    others = busy - ours_s * os.sysconf("SC_CLK_TCK")
     return {
-        "idle_pct": round(100 * (after[1] - before[1]) / total, 1),
-        "steal_pct": round(100 * (after[2] - before[2]) / total, 1),
+        "others_pct": round(max(0.0, 100 * others / total), 1),
+        "steal_pct": round(100 * stolen / total, 1),
     }
 
 
@@ -187,10 +193,12 @@ def run(count: int, rounds: int) -> tuple[dict, dict, dict, dict]:
                     index += 1
                 seconds[name] += time.perf_counter() - started
                 host_cpu[name] += time.process_time() - cpu
-        machine = _machine(ticks, _cpu_ticks())
+        ticks = ticks, _cpu_ticks()
         for name, pid in servers.items():
             after = _cpu_seconds(pid)
             far_cpu[name] = None if after is None else after - far_cpu[name]
+        far = list(far_cpu.values())
+        machine = _machine(*ticks, None if None in far else sum(far) + sum(host_cpu.values()))
         extra = asdict(tests["measure"].board.stats)
     finally:
         for test in tests.values():
@@ -226,10 +234,10 @@ def main() -> int:
         f"{platform.machine()}, {os.cpu_count()} CPUs, load average {load_before:.2f} before"
     )
     print(f"MEASURE frame {len(REQUEST)} bytes, RESULT frame {len(ANSWER)} bytes")
-    if machine["idle_pct"] is not None:
+    if machine["steal_pct"] is not None:
         print(
-            f"while timed, the CPUs were {machine['idle_pct']:.0f} % idle and "
-            f"{machine['steal_pct']:.0f} % stolen by the hypervisor"
+            f"while timed, other processes used {machine['others_pct']:.0f} % of the CPUs' time "
+            f"and the hypervisor stole {machine['steal_pct']:.0f} %"
         )
     print()
     header = ("test", "round trips/s", "median µs", "p99 µs", "max µs", "CPU µs: host", "far end")
@@ -255,7 +263,7 @@ def main() -> int:
         "count": args.count,
         "cpus": os.cpu_count(),
         "load_average": round(load_before, 2),
-        "cpu_idle_pct": machine["idle_pct"],
+        "cpu_others_pct": machine["others_pct"],
         "cpu_steal_pct": machine["steal_pct"],
         "measure_per_s": round(board["per_s"], 1),
         "measure_median_us": round(board["median_us"], 1),
