@@ -32,7 +32,8 @@ ROUND_LIMIT = 0.5
 """only a pixel whose pursuit explains more than half of its (held-back) measurements screens
 again: one that does not is far from sparse (lit by interreflection alone), and a better pool
 cannot change that. Measured on the simulated scene: such pixels leave 60-100 % unexplained,
-sparse ones below 30 %"""
+sparse ones below 30 %. Nor does a pixel that spent its whole budget screen again: there (44 %
+of the lit pixels with interreflection) a new pool gained nothing"""
 GROW_RADIUS = 2
 """cells on each side of a found atom that join the pool (5 x 5 around it)"""
 GROW_CORE = 0.1
@@ -40,6 +41,7 @@ GROW_CORE = 0.1
 BATCH = 64
 """pixels pursued together: bounds the gathered pool atoms to BATCH x pool x k floats"""
 _TOLERANCE = STOP_REASONS.index("tolerance")
+_BUDGET = STOP_REASONS.index("budget")
 
 
 @dataclass
@@ -80,7 +82,7 @@ def solve_block(
     scale = row_norms(y[:, fit:] if fit is not None else y, xp)
     todo = xp.flatnonzero(best.error < ROUND_LIMIT * scale)
     for _ in range(RESCREENS):
-        todo = todo[best.stopped[todo] != _TOLERANCE]
+        todo = todo[(best.stopped[todo] != _TOLERANCE) & (best.stopped[todo] != _BUDGET)]
         if len(todo) == 0:
             break
         correlations = xp.abs(xp.matmul(best.residual[todo], atoms.T))

@@ -170,7 +170,7 @@ class _State:
         fitted = self.atoms[:, :, : self.fit]
         correlations = xp.abs(xp.matmul(fitted, self.residual[:, :, None])[:, :, 0])
         correlations[self.in_support | ~self.active[:, None]] = 0.0
-        chosen, valid = self._select(correlations.astype(xp.float64))
+        chosen, valid = self._select(correlations)
         self.iterations += self.active
         kept = self._extend(chosen, valid)
         self.stop(~kept.any(axis=1), _NO_CORRELATION)
@@ -194,7 +194,8 @@ class _State:
             value = xp.take_along_axis(correlations, best, axis=1)
             return best, (value > 0) & (room[:, None] > 0)
         top, values = _largest(correlations, self.rule.sparsity, xp)
-        start, length = comparable_groups(values, xp.minimum(self.rule.group_cap, room), xp)
+        caps = xp.minimum(self.rule.group_cap, room)
+        start, length = comparable_groups(values.astype(xp.float64), caps, xp)
         offsets = xp.arange(self.rule.group_cap)
         picks = xp.minimum(start[:, None] + offsets, top.shape[1] - 1)
         return xp.take_along_axis(top, picks, axis=1), offsets < length[:, None]
