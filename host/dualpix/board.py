@@ -240,12 +240,7 @@ class Board:
                         f"{timeout:g} s; check that the projector's frame sync drives the "
                         "board's trigger input and the trigger= edge (docs/hardware.md)"
                     )
-                try:
-                    data = self.link.read(left)
-                except LinkError as error:
-                    raise _Lost(str(error)) from None
-                if data:
-                    self._inbox.extend(self._decoder.feed(data))
+                self._receive(left)
 
         return self._run(action)
 
@@ -420,12 +415,16 @@ class Board:
                 self.stats.timeouts += 1
                 self._decoder.reset()  # a partial frame after a whole timeout is stale
                 return f"timeout after {timeout:g} s"
-            try:
-                data = self.link.read(left)
-            except LinkError as error:
-                raise _Lost(str(error)) from None
-            if data:
-                self._inbox.extend(self._decoder.feed(data))
+            self._receive(left)
+
+    def _receive(self, seconds: float) -> None:
+        """Decode what the link delivers within ``seconds`` into the inbox."""
+        try:
+            data = self.link.read(seconds)
+        except LinkError as error:
+            raise _Lost(str(error)) from None
+        if data:
+            self._inbox.extend(self._decoder.feed(data))
 
     def _classify(self, item, attempts, mtype, answer, check):
         """None to keep waiting, a str to retry now, the Message to accept; may raise."""

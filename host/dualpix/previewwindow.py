@@ -8,7 +8,7 @@ import numpy as np
 
 from dualpix.errors import DualpixError
 from dualpix.images import display_bytes
-from dualpix.window import create_gl_window, glfw_module, monitor_label
+from dualpix.window import create_gl_window, glfw_module, monitor_label, release_gl_window
 
 _VERTEX = """
 #version 330
@@ -101,11 +101,4 @@ class PreviewWindow:
         return np.flipud(raw.reshape(height, width))
 
     def close(self) -> None:
-        ctx = getattr(self, "_ctx", None)
-        if ctx is not None:
-            ctx.release()
-            self._ctx = None
-        if self._window is not None:
-            self._glfw.destroy_window(self._window)
-            self._window = None
-        self._glfw.terminate()
+        release_gl_window(self)

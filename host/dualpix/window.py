@@ -186,11 +186,17 @@ class WindowProjector(Projector):
         self._release()
 
     def _release(self) -> None:
-        ctx = getattr(self, "_ctx", None)
-        if ctx is not None:
-            ctx.release()
-            self._ctx = None
-        if self._window is not None:
-            self._glfw.destroy_window(self._window)
-            self._window = None
-        self._glfw.terminate()
+        release_gl_window(self)
+
+
+def release_gl_window(owner) -> None:
+    """Release ``owner``'s moderngl context (``_ctx``) and glfw window (``_window``), then glfw
+    (``_glfw``); safe to call again, and before the context existed."""
+    ctx = getattr(owner, "_ctx", None)
+    if ctx is not None:
+        ctx.release()
+        owner._ctx = None
+    if owner._window is not None:
+        owner._glfw.destroy_window(owner._window)
+        owner._window = None
+    owner._glfw.terminate()
