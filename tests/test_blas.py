@@ -8,7 +8,7 @@ from dualpix.blas import blas_on_idle_cores, idle_cores
 
 
 def test_a_quiet_machine_gives_every_core(monkeypatch):
-    monkeypatch.setattr(os, "getloadavg", lambda: (0.2, 0.2, 0.2))
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.9, 0.2, 0.2))
     assert idle_cores() == len(os.sched_getaffinity(0))
 
 

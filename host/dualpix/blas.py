@@ -11,9 +11,12 @@ from threadpoolctl import threadpool_limits
 
 
 def idle_cores() -> int:
-    """Cores this process may use less the 1-minute load average, at least 1."""
+    """Cores this process may use less the whole cores the 1-minute load average keeps busy,
+    at least 1. Whole cores: the average lags, and a command just finished (often the
+    previous reconstruction) must not halve the next one (measured on 2 cores at load 0.8:
+    TV at 40 % 2.8 s on 2 threads vs 5.5 s on one)."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return max(1, (cores or 1) - round(os.getloadavg()[0]))
+    return max(1, (cores or 1) - int(os.getloadavg()[0]))
 
 
 def blas_on_idle_cores() -> threadpool_limits:
