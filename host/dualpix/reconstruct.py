@@ -103,29 +103,15 @@ class Channels:
 
     @classmethod
     def from_acquisition(cls, acquisition: Acquisition) -> "Channels":
-        if acquisition.mode != "single-pixel":
-            raise DualpixError(
-                f"{acquisition.path}: mode is {acquisition.mode!r}; "
-                "only single-pixel scans reconstruct to an image"
-            )
-        y = acquisition.differential()
-        if y.ndim > 2:
-            raise DualpixError(f"{acquisition.path}: single-pixel halves must be (k,) or (k, c)")
-        k = len(y)
-        flood = (acquisition.positive.astype(np.float64) + acquisition.negative).reshape(k, -1)
-        total = flood.mean(axis=0)
-        if acquisition.dark is not None:
-            total = total - 2.0 * np.asarray(acquisition.dark, np.float64).reshape(-1)
-        noise = differential_noise(acquisition.positive, acquisition.negative).reshape(-1)
-        return cls(acquisition.signs(np.float32), y.reshape(k, -1), noise, total)
+        return cls.from_acquisitions([acquisition])
 
-    def join(self, other: "Channels") -> "Channels":
-        return Channels(
-            self.signs,
-            np.hstack([self.differential, other.differential]),
-            np.concatenate([self.noise, other.noise]),
-            np.concatenate([self.total, other.total]),
-        )
+    @classmethod
+    def from_acquisitions(cls, acquisitions: Sequence[Acquisition]) -> "Channels":
+        """Scans taken with the same patterns: their patterns unpacked once, channels side by
+        side in the files' order."""
+        values = [_channel_values(acquisition) for acquisition in acquisitions]
+        y, noise, total = (np.concatenate(parts, axis=-1) for parts in zip(*values, strict=True))
+        return cls(acquisitions[0].signs(np.float32), y, noise, total)
 
     def residual_norms(self, tol: float | None, share: float = 1.0) -> np.ndarray:
         """The residual each channel may leave: tol ||y||, or by default ``share`` √k σ (its
@@ -149,7 +135,7 @@ def reconstruct_single_pixel(
                 f"{acquisition.path}: pattern grid {acquisition.pattern_shape} differs from "
                 f"{acquisitions[0].path}'s {shape}; channel passes must share the grid"
             )
-    groups = _same_patterns([Channels.from_acquisition(a) for a in acquisitions])
+    groups = _same_patterns(acquisitions)
     with blas_on_idle_cores():
         return _solve_groups(groups, shape, settings)
 
@@ -190,16 +176,34 @@ def _solve_groups(
     return SinglePixelResult(image.astype(np.float32), patterns, sparsity, iterations, stopped)
 
 
-def _same_patterns(channel_sets: list[Channels]) -> list[Channels]:
-    """Join the channels of scans that used identical patterns, keeping the files' order."""
-    groups: list[Channels] = []
-    for channels in channel_sets:
-        last = groups[-1] if groups else None
-        if last is not None and np.array_equal(last.signs, channels.signs):
-            groups[-1] = last.join(channels)
+def _same_patterns(acquisitions: Sequence[Acquisition]) -> list[Channels]:
+    """Runs of scans with identical (packed) patterns, each run as one set of channels."""
+    runs: list[list[Acquisition]] = []
+    for acquisition in acquisitions:
+        if runs and np.array_equal(runs[-1][0].patterns, acquisition.patterns):
+            runs[-1].append(acquisition)
         else:
-            groups.append(channels)
-    return groups
+            runs.append([acquisition])
+    return [Channels.from_acquisitions(run) for run in runs]
+
+
+def _channel_values(acquisition: Acquisition) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One scan's y₊ − y₋ (k, c), noise σ (c,) and Σx (c,): flood mean less twice the dark."""
+    if acquisition.mode != "single-pixel":
+        raise DualpixError(
+            f"{acquisition.path}: mode is {acquisition.mode!r}; "
+            "only single-pixel scans reconstruct to an image"
+        )
+    y = acquisition.differential()
+    if y.ndim > 2:
+        raise DualpixError(f"{acquisition.path}: single-pixel halves must be (k,) or (k, c)")
+    k = len(y)
+    flood = (acquisition.positive.astype(np.float64) + acquisition.negative).reshape(k, -1)
+    total = flood.mean(axis=0)
+    if acquisition.dark is not None:
+        total = total - 2.0 * np.asarray(acquisition.dark, np.float64).reshape(-1)
+    noise = differential_noise(acquisition.positive, acquisition.negative).reshape(-1)
+    return y.reshape(k, -1), noise, total
 
 
 def _wavelet_system(signs: np.ndarray, basis) -> np.ndarray:
