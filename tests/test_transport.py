@@ -5,7 +5,13 @@ import pytest
 import scipy.sparse
 
 from dualpix.errors import DualpixError
-from dualpix.lighttransport import LightTransport, load_transport, load_transports, save_transports
+from dualpix.lighttransport import (
+    MIXED,
+    LightTransport,
+    load_transport,
+    load_transports,
+    save_transports,
+)
 from dualpix.noise import differential_noise
 from dualpix.operators import make_basis
 from dualpix.patterns import bernoulli_signs, halves, pack_signs
@@ -204,3 +210,82 @@ def test_worker_processes_give_the_same_transport_as_one_process(patterns):
         for w in (1, 2)
     ]
     assert (results[0] != results[1]).nnz == 0
+
+
+def _mixed(seed: int) -> tuple[LightTransport, np.ndarray]:
+    """A mixed transport on a 16 x 16 grid (rows in identity, db8 or haar) and its dense T."""
+    rng = np.random.default_rng(seed)
+    grid, cells = (16, 16), 256
+    coefficients = scipy.sparse.random(30, cells, density=0.05, random_state=seed, format="csr")
+    bases = (("identity", None), ("db8", None), ("haar", 2))
+    row_basis = rng.integers(0, len(bases), 30).astype(np.uint8)
+    dense = coefficients.toarray()
+    for index, (name, level) in enumerate(bases):
+        rows = row_basis == index
+        dense[rows] = make_basis(name, grid, level).synthesize_rows(dense[rows])
+    transport = LightTransport(coefficients, (5, 6), grid, MIXED, bases=bases, row_basis=row_basis)
+    return transport, dense
+
+
+def test_relight_and_dual_of_a_mixed_transport_are_those_of_its_dense_t():
+    transport, dense = _mixed(seed=12)
+    rng = np.random.default_rng(13)
+    light, camera = rng.random(256), rng.random(30)
+    relit, dual = transport.relight(light).ravel(), transport.dual(camera).ravel()
+    np.testing.assert_allclose(relit, dense @ light, atol=1e-9)
+    np.testing.assert_allclose(dual, dense.T @ camera, atol=1e-9)
+    np.testing.assert_allclose(transport.dual().ravel(), dense.sum(axis=0), atol=1e-9)
+    assert np.dot(relit, camera) == pytest.approx(np.dot(light, dual), rel=1e-12)
+    nonempty = np.diff(transport.matrix.indptr) > 0
+    counts = np.bincount(transport.row_basis[nonempty], minlength=3).tolist()
+    assert list(transport.pixels_per_basis().values()) == counts
+
+
+def test_mixed_transport_file_round_trips_and_still_loads_with_scipy(tmp_path):
+    transport, dense = _mixed(seed=14)
+    paths = save_transports(tmp_path / "T.npz", [transport] * 3)
+    assert scipy.sparse.load_npz(paths[0]).shape == (30, 256)
+    np.testing.assert_array_equal(
+        scipy.sparse.load_npz(paths[0]).toarray(), transport.matrix.toarray().astype(np.float32)
+    )
+    for loaded in load_transports(tmp_path / "T.npz"):
+        assert loaded.basis == MIXED and loaded.bases == transport.bases
+        np.testing.assert_array_equal(loaded.row_basis, transport.row_basis)
+        light = np.random.default_rng(15).random((16, 16))
+        np.testing.assert_allclose(loaded.relight(light).ravel(), dense @ light.ravel(), atol=1e-6)
+
+
+def _rewritten(tmp_path, source, **changes):
+    """A copy of transport file ``source`` with keys changed (None: removed)."""
+    with np.load(source) as contents:
+        arrays = dict(contents)
+    for key, value in changes.items():
+        if value is None:
+            del arrays[key]
+        else:
+            arrays[key] = value
+    target = tmp_path / "bad.npz"
+    np.savez(target, **arrays)
+    return target
+
+
+def test_damaged_mixed_files_are_one_line_errors(tmp_path):
+    transport, _ = _mixed(seed=16)
+    path = tmp_path / "T.npz"
+    transport.save(path)
+    cases = [
+        ({"row_basis": None}, "not a dualpix light transport file"),
+        ({"levels": np.zeros(2, np.int64)}, "not a dualpix light transport file"),
+        ({"row_basis": np.full(30, 3, np.uint8)}, "row_basis must give each of the 30"),
+        ({"row_basis": np.zeros(29, np.uint8)}, "row_basis must give each of the 30"),
+    ]
+    for changes, message in cases:
+        bad = _rewritten(tmp_path, path, **changes)
+        with pytest.raises(DualpixError, match=message) as caught:
+            load_transport(bad)
+        assert str(caught.value).startswith(str(bad)) and "\n" not in str(caught.value)
+    unknown = load_transport(_rewritten(tmp_path, path, bases=np.array(["identity", "db8", "x"])))
+    with pytest.raises(DualpixError, match="unknown wavelet 'x'"):
+        unknown.relight(np.ones(256))
+    with pytest.raises(DualpixError, match="only a mixed one, has bases and row_basis"):
+        LightTransport(transport.matrix, (5, 6), (16, 16), "db8", row_basis=transport.row_basis)

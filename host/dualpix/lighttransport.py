@@ -2,7 +2,9 @@
 
 T is stored row-sparse: each camera pixel's reflectance function, in the spatial basis (T
 itself) or in a wavelet basis Ψ (rows of X with T = X Ψ, the paper's Eq. 9), so that relighting
-is T l = X (Ψ l) and the dual image is Tᵀ c = Ψᵀ (Xᵀ c): never a dense r x n matrix.
+is T l = X (Ψ l) and the dual image is Tᵀ c = Ψᵀ (Xᵀ c): never a dense r x n matrix. A mixed
+transport has each row in a basis of its own pixel's choosing: T = Σ_b C_b Ψ_b, C_b holding the
+rows of the pixels in basis b, so T l = Σ_b C_b (Ψ_b l) and Tᵀ c = Σ_b Ψ_bᵀ (C_bᵀ c).
 """
 
 from dataclasses import dataclass
@@ -15,17 +17,25 @@ import scipy.sparse
 from dualpix.errors import DualpixError
 from dualpix.operators import Basis, make_basis
 
+MIXED = "mixed"
+
 
 @dataclass
 class LightTransport:
-    """Camera pixels x projector cells, both row-major, as a CSR matrix in ``basis``."""
+    """Camera pixels x projector cells, both row-major, as a CSR matrix: each row the
+    coefficients of a pixel's reflectance function in ``basis`` (mixed: in its own basis)."""
 
     matrix: scipy.sparse.csr_matrix
     camera_shape: tuple[int, int]
     projector_shape: tuple[int, int]
     basis: str = "identity"
+    """every row's basis, or "mixed": row i in basis ``bases[row_basis[i]]``"""
     level: int | None = None
     """wavelet levels of ``basis`` (stored, so a later change of default cannot misread it)"""
+    bases: tuple[tuple[str, int | None], ...] = ()
+    """mixed only: the bases rows are in, each with its wavelet levels (None for identity)"""
+    row_basis: np.ndarray | None = None
+    """mixed only: per camera pixel, the index into ``bases`` of its row's basis"""
 
     def __post_init__(self) -> None:
         rows = self.camera_shape[0] * self.camera_shape[1]
@@ -35,17 +45,49 @@ class LightTransport:
                 f"transport matrix {self.matrix.shape} does not match camera "
                 f"{list(self.camera_shape)} x projector {list(self.projector_shape)}"
             )
+        mixed = self.basis == MIXED
+        if mixed != bool(self.bases) or mixed != (self.row_basis is not None):
+            raise DualpixError("a mixed transport, and only a mixed one, has bases and row_basis")
+        if mixed and not _indices(self.row_basis, rows, len(self.bases)):
+            raise DualpixError(
+                f"row_basis must give each of the {rows} camera pixels one of the "
+                f"{len(self.bases)} bases (an index from 0)"
+            )
 
     @cached_property
-    def _basis(self) -> Basis:
-        """Built once: its level matrices come from PyWavelets and cost more than a product."""
-        return make_basis(self.basis, self.projector_shape, self.level)
+    def _parts(self) -> list[tuple[slice | np.ndarray, scipy.sparse.csr_matrix, Basis]]:
+        """(camera rows, their coefficients C_b, Ψ_b) per basis, so that T = Σ_b C_b Ψ_b.
+
+        Built once: a wavelet's level matrices come from PyWavelets and cost more than a product.
+        """
+        if self.basis != MIXED:
+            basis = make_basis(self.basis, self.projector_shape, self.level)
+            return [(slice(None), self.matrix, basis)]
+        parts = []
+        for index, (name, level) in enumerate(self.bases):
+            rows = np.flatnonzero(self.row_basis == index)
+            parts.append((rows, self.matrix[rows], make_basis(name, self.projector_shape, level)))
+        return parts
+
+    @property
+    def basis_names(self) -> tuple[str, ...]:
+        return tuple(name for name, _ in self.bases) if self.basis == MIXED else (self.basis,)
+
+    def pixels_per_basis(self) -> dict[str, int]:
+        """Camera pixels with a reflectance function (a nonempty row), per basis."""
+        nonempty = np.diff(self.matrix.indptr) > 0
+        names = self.basis_names
+        which = self.row_basis if self.row_basis is not None else np.zeros(len(nonempty), int)
+        counts = np.bincount(which[nonempty], minlength=len(names))
+        return dict(zip(names, (int(count) for count in counts), strict=True))
 
     def relight(self, pattern: np.ndarray) -> np.ndarray:
         """The camera image under projector light ``pattern`` (h, w) or (h*w,): T l."""
         cells = self._cells(pattern)
-        coefficients = self._basis.forward(cells) if self.basis != "identity" else cells
-        return (self.matrix @ coefficients).reshape(self.camera_shape)
+        image = np.zeros(self.matrix.shape[0])
+        for rows, coefficients, basis in self._parts:
+            image[rows] = coefficients @ basis.forward(cells)
+        return image.reshape(self.camera_shape)
 
     def dual(self, camera_light: np.ndarray | None = None) -> np.ndarray:
         """The scene seen from the projector, lit from the camera by ``camera_light``: Tᵀ c.
@@ -56,16 +98,26 @@ class LightTransport:
             light = np.ones(self.matrix.shape[0])
         else:
             light = _flat(camera_light, self.camera_shape, "camera light", "the camera")
-        coefficients = self.matrix.T @ light
-        cells = self._basis.adjoint(coefficients) if self.basis != "identity" else coefficients
+        cells = np.zeros(self.matrix.shape[1])
+        for rows, coefficients, basis in self._parts:
+            cells += basis.adjoint(coefficients.T @ light[rows])
         return cells.reshape(self.projector_shape)
 
     def _cells(self, pattern: np.ndarray) -> np.ndarray:
         return _flat(pattern, self.projector_shape, "pattern", "the projector grid")
 
     def save(self, path: str | Path) -> None:
-        """A ``.npz`` that ``scipy.sparse.load_npz`` reads as the CSR matrix, plus the shapes."""
+        """A ``.npz`` that ``scipy.sparse.load_npz`` reads as the CSR matrix, plus the shapes
+        and the basis (a mixed one: which basis each row is in)."""
         matrix = self.matrix.tocsr().astype(np.float32)
+        if self.basis == MIXED:
+            extras = {
+                "bases": np.array(self.basis_names),
+                "levels": np.array([level or 0 for _, level in self.bases], dtype=np.int64),
+                "row_basis": np.asarray(self.row_basis, dtype=np.uint8),
+            }
+        else:
+            extras = {"level": np.int64(self.level if self.level is not None else 0)}
         try:
             np.savez_compressed(
                 path,
@@ -77,7 +129,7 @@ class LightTransport:
                 camera_shape=np.asarray(self.camera_shape),
                 projector_shape=np.asarray(self.projector_shape),
                 basis=np.str_(self.basis),
-                level=np.int64(self.level if self.level is not None else 0),
+                **extras,
             )
         except OSError as error:
             raise DualpixError(f"cannot write {path}: {error.strerror or error}") from None
@@ -95,12 +147,30 @@ def load_transport(path: str | Path) -> LightTransport:
             projector = tuple(int(v) for v in extras["projector_shape"])
             basis = str(extras["basis"]) if "basis" in extras else "identity"
             level = int(extras["level"]) if "level" in extras else 0
-    except (OSError, ValueError, KeyError):
+            bases, row_basis = (), None
+            if basis == MIXED:
+                names = [str(name) for name in extras["bases"]]
+                levels = [int(value) or None for value in extras["levels"]]
+                bases = tuple(zip(names, levels, strict=True))
+                row_basis = extras["row_basis"]
+    except (OSError, ValueError, KeyError, TypeError):
         raise DualpixError(
             f"{path}: not a dualpix light transport file (.npz with camera_shape and "
-            "projector_shape); reconstruct one from a transport scan"
+            "projector_shape, and bases, levels and row_basis if mixed); reconstruct one from "
+            "a transport scan"
         ) from None
-    return LightTransport(matrix, camera, projector, basis, level or None)
+    try:
+        return LightTransport(matrix, camera, projector, basis, level or None, bases, row_basis)
+    except DualpixError as error:
+        raise DualpixError(f"{path}: {error}") from None
+
+
+def _indices(values: np.ndarray, count: int, bound: int) -> bool:
+    """Whether ``values`` is ``count`` integers, each in [0, bound)."""
+    values = np.asarray(values)
+    if values.shape != (count,) or not np.issubdtype(values.dtype, np.integer):
+        return False
+    return bool(np.all((values >= 0) & (values < bound)))
 
 
 def _flat(image: np.ndarray, shape: tuple[int, int], what: str, where: str) -> np.ndarray:
