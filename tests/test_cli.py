@@ -58,7 +58,7 @@ def test_channel_pass_files_reconstruct_to_one_colour_image(small_scan, tmp_path
 def test_options_of_other_solvers_are_refused_in_one_line(small_scan, tmp_path, capsys):
     out = str(tmp_path / "x.npy")
     assert main(["reconstruct", str(small_scan), "--out", out, "--basis", "db8"]) == 2
-    assert "tv uses pixels" in capsys.readouterr().err
+    assert "tv and amp use pixels" in capsys.readouterr().err
 
 
 def test_demo_writes_pictures_and_reports_quality(tmp_path, capsys):
@@ -83,6 +83,8 @@ SCAN = "scan single-pixel --size 8 --ratio 0.5 --out {tmp}/s.h5 --sensor"
         ("reconstruct {scan} --out x.png --solver omp --group-cap 3", "--group-cap applies"),
         ("reconstruct {notes} --out x.png", "not an HDF5 file"),
         ("reconstruct {odd} --out x.png --solver romp", "even image sides"),
+        ("reconstruct {odd} --out x.png --solver amp", "at least 16x16, not 9x9"),
+        ("reconstruct {scan} --out x.png --solver amp --tol 0.1", "--tol does not apply"),
         (f"{SCAN} usb://x", "unknown scheme"),
         (f"{SCAN} sim://camera", "after '?'"),
         (f"{SCAN} sim://?scene=moon", "neither a file nor a built-in"),

@@ -59,7 +59,21 @@ def test_default_reconstruction_is_tv_and_far_better_than_the_papers_romp(small_
     assert psnr(romp.image, truth) > 20.0
 
 
-@pytest.mark.parametrize("solver", ["tv", "fista", "romp", "omp"])
+def test_amp_matches_tv_on_a_cartoon_scan_and_solves_each_channel(small_scan):
+    acquisition = read_acquisition(small_scan)
+    with h5py.File(small_scan) as handle:
+        truth = handle["ground_truth/image"][()]
+    amp = reconstruct_single_pixel(acquisition, SinglePixelSettings(solver="amp"))
+    tv = reconstruct_single_pixel(acquisition)
+    # measured 33.12 dB against TV's 33.08 (a 64x64 cartoon: little texture to gain on)
+    assert psnr(amp.image, truth) > max(32.0, psnr(tv.image, truth) - 0.5)
+    assert amp.sparsity is None and len(amp.iterations) == 1
+    colour = reconstruct_single_pixel([acquisition] * 2, SinglePixelSettings(solver="amp"))
+    assert colour.image.shape == (64, 64, 2) and len(colour.stopped) == 2
+    np.testing.assert_array_equal(colour.image[..., 1], amp.image)
+
+
+@pytest.mark.parametrize("solver", ["tv", "amp", "fista", "romp", "omp"])
 def test_every_solver_takes_the_mean_from_the_flood_sums(tmp_path, solver):
     """A constant added to the scene is invisible to y₊ − y₋ but not to y₊ + y₋."""
     shape = (16, 16)
@@ -115,7 +129,7 @@ def test_settings_reject_unknown_solvers_bases_and_bad_caps():
         SinglePixelSettings(solver="romp", basis="fourier")
     with pytest.raises(DualpixError, match="--group-cap must be at least 1"):
         SinglePixelSettings(group_cap=0)
-    with pytest.raises(DualpixError, match="tv uses pixels"):
+    with pytest.raises(DualpixError, match="tv and amp use pixels"):
         SinglePixelSettings(basis="db8")
     with pytest.raises(DualpixError, match="--sparsity applies to --solver romp and omp"):
         SinglePixelSettings(solver="fista", sparsity=10)

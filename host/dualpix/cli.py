@@ -100,7 +100,8 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     rec.add_argument(
         "--solver",
-        help="single-pixel: tv (default), fista, romp, omp; transport: romp (default), omp",
+        help="single-pixel: tv (default), amp (best on textured scenes, about 10x tv's time), "
+        "fista, romp, omp; transport: romp (default), omp",
     )
     rec.add_argument(
         "--basis",
@@ -296,7 +297,11 @@ def _reconstruct(args) -> dict:
 
 def _reconstruct_image(args, acquisitions) -> dict:
     from dualpix.images import IMAGE_SUFFIXES, save_image
-    from dualpix.reconstruct import SinglePixelSettings, reconstruct_single_pixel
+    from dualpix.reconstruct import (
+        WAVELET_SOLVERS,
+        SinglePixelSettings,
+        reconstruct_single_pixel,
+    )
 
     for out in args.out:
         if out.suffix.lower() not in IMAGE_SUFFIXES:
@@ -322,7 +327,7 @@ def _reconstruct_image(args, acquisitions) -> dict:
     method = settings.solver
     if result.sparsity is not None:
         method = f"{result.sparsity} terms, {method}"
-    if settings.solver != "tv":
+    if settings.solver in WAVELET_SOLVERS:
         method = f"{method}/{settings.wavelet}"
     return {
         "summary": f"{result.patterns_used} patterns, {method}",

@@ -5,7 +5,10 @@ Every solver also uses what the ±1 rows cannot see: the flood sum y₊ + y₋ o
 one was taken) measures the image's sum to within σ/√k. Solvers:
 
 - ``tv`` (default): minimal total variation, non-negative, exact sum (``solvers.tv``);
-  measured the best on natural images at every sampling ratio (benchmarks/quality.py).
+  about a second at 128x128 and 10 %.
+- ``amp``: denoising AMP with a collaborative (block-matching) filter (``solvers.amp``):
+  measured the best on natural images, textured ones above all (benchmarks/quality.py), at
+  about ten times TV's time.
 - ``romp`` / ``omp``: the paper's greedy pursuits in a wavelet basis (Fig. 7: DB8, k/5 terms),
   stopping once they fit the measurements to their own noise level. ROMP's group cap defaults
   to 1/20 of the budget (about 20 iterations; the paper's 15 is for transport pixels).
@@ -25,17 +28,22 @@ from dualpix.errors import DualpixError
 from dualpix.noise import differential_noise
 from dualpix.operators import BASES, make_basis
 from dualpix.solvers import omp, romp
+from dualpix.solvers.amp import denoising_amp
+from dualpix.solvers.collaborative import MIN_SIDE
 from dualpix.solvers.fista import fista
 from dualpix.solvers.steps import bernoulli_norm_bound
 from dualpix.solvers.tv import total_variation
 from dualpix.store import Acquisition
 
-SOLVERS = ("tv", "fista", "romp", "omp")
+SOLVERS = ("tv", "amp", "fista", "romp", "omp")
 WAVELET_SOLVERS = ("fista", "romp", "omp")
 DEFAULT_BASIS = "db8"
 TV_NOISE_SHARE = 0.8
 """TV fits to this share of the noise's norm: the best of 0.5-1.5 on shot-noisy 64x64 camera
 scans at 10 and 40 % (1.0 over-smooths by 1.1-1.6 dB)"""
+
+AMP_ITERATIONS = 15
+"""amp stops earlier at its noise floor: 9-11 iterations on ascent and aero at 10 %"""
 
 
 @dataclass(frozen=True)
@@ -63,13 +71,17 @@ class SinglePixelSettings:
             if value is not None and value < 1:
                 raise DualpixError(f"--{name.replace('_', '-')} must be at least 1, not {value}")
         if self.solver not in WAVELET_SOLVERS and (self.basis or self.level):
-            raise DualpixError("--basis and --level apply to romp, omp and fista; tv uses pixels")
+            raise DualpixError(
+                "--basis and --level apply to romp, omp and fista; tv and amp use pixels"
+            )
         if self.solver not in ("romp", "omp") and self.sparsity is not None:
             raise DualpixError("--sparsity applies to --solver romp and omp only")
         if self.solver != "romp" and self.group_cap is not None:
             raise DualpixError("--group-cap applies to --solver romp only")
         if self.basis == "identity" and self.level is not None:
             raise DualpixError("--level applies to wavelet bases, not --basis identity")
+        if self.solver == "amp" and self.tol is not None:
+            raise DualpixError("--tol does not apply to amp: it stops at its own noise floor")
         if self.tol is not None and not (0.0 <= self.tol < 1.0):
             raise DualpixError(f"--tol {self.tol} must be in [0, 1)")
 
@@ -135,45 +147,92 @@ def reconstruct_single_pixel(
                 f"{acquisition.path}: pattern grid {acquisition.pattern_shape} differs from "
                 f"{acquisitions[0].path}'s {shape}; channel passes must share the grid"
             )
+    if settings.solver == "amp" and min(shape) < MIN_SIDE:
+        raise DualpixError(
+            f"--solver amp needs a pattern grid of at least {MIN_SIDE}x{MIN_SIDE}, not "
+            f"{shape[1]}x{shape[0]}; use --solver tv"
+        )
     groups = _same_patterns(acquisitions)
     with blas_on_idle_cores():
         return _solve_groups(groups, shape, settings)
+
+
+@dataclass
+class _Solved:
+    """One group's channels as solved: (h, w, channels) and how each channel ended."""
+
+    image: np.ndarray
+    iterations: list[int]
+    stopped: list[str]
+    sparsity: int | None = None
 
 
 def _solve_groups(
     groups: list[Channels], shape: tuple[int, int], settings: SinglePixelSettings
 ) -> SinglePixelResult:
     """Each group of channels by the chosen solver, as one image."""
-    images, iterations, stopped, sparsity = [], [], [], None
-    for channels in groups:
-        if settings.solver == "tv":
-            solved = total_variation(
-                channels.signs,
-                channels.differential,
-                shape,
-                channels.total,
-                channels.residual_norms(settings.tol, TV_NOISE_SHARE),
-                settings.max_iterations or 300,
-            )
-            images.append(solved.image)
-            iterations += [solved.iterations] * solved.image.shape[-1]
-            stopped += [solved.stopped] * solved.image.shape[-1]
-            continue
-        basis = make_basis(settings.wavelet, shape, settings.level)
-        A = _wavelet_system(channels.signs, basis)
-        allowed = channels.residual_norms(settings.tol)
-        for c in range(channels.differential.shape[1]):
-            values = np.append(channels.differential[:, c], channels.total[c]).astype(np.float32)
-            solved = _wavelet_solve(A, values, float(allowed[c]), settings)
-            coefficients, count, reason, sparsity = solved
-            images.append(basis.adjoint(coefficients).reshape(*shape, 1))
-            iterations.append(count)
-            stopped.append(reason)
-    image = np.concatenate(images, axis=-1)
+    solve = {"tv": _solve_tv, "amp": _solve_amp}.get(settings.solver, _solve_wavelet)
+    solved = [solve(channels, shape, settings) for channels in groups]
+    image = np.concatenate([part.image for part in solved], axis=-1)
     if image.shape[-1] == 1:
         image = image[..., 0]
     patterns = min(len(channels.signs) for channels in groups)
-    return SinglePixelResult(image.astype(np.float32), patterns, sparsity, iterations, stopped)
+    return SinglePixelResult(
+        image.astype(np.float32),
+        patterns,
+        solved[-1].sparsity,
+        [count for part in solved for count in part.iterations],
+        [reason for part in solved for reason in part.stopped],
+    )
+
+
+def _solve_tv(channels: Channels, shape: tuple[int, int], settings: SinglePixelSettings):
+    """All channels at once: one vectorial TV keeps their edges aligned."""
+    solved = total_variation(
+        channels.signs,
+        channels.differential,
+        shape,
+        channels.total,
+        channels.residual_norms(settings.tol, TV_NOISE_SHARE),
+        settings.max_iterations or 300,
+    )
+    count = solved.image.shape[-1]
+    return _Solved(solved.image, [solved.iterations] * count, [solved.stopped] * count)
+
+
+def _solve_amp(channels: Channels, shape: tuple[int, int], settings: SinglePixelSettings):
+    found = [
+        denoising_amp(
+            channels.signs,
+            channels.differential[:, c],
+            shape,
+            float(channels.total[c]),
+            settings.max_iterations or AMP_ITERATIONS,
+        )
+        for c in range(channels.differential.shape[1])
+    ]
+    return _Solved(
+        np.stack([f.image for f in found], axis=-1),
+        [f.iterations for f in found],
+        [f.stopped for f in found],
+    )
+
+
+def _solve_wavelet(channels: Channels, shape: tuple[int, int], settings: SinglePixelSettings):
+    """Each channel in turn on one system A, formed once."""
+    basis = make_basis(settings.wavelet, shape, settings.level)
+    A = _wavelet_system(channels.signs, basis)
+    allowed = channels.residual_norms(settings.tol)
+    images, iterations, stopped, sparsity = [], [], [], None
+    for c in range(channels.differential.shape[1]):
+        values = np.append(channels.differential[:, c], channels.total[c]).astype(np.float32)
+        coefficients, count, reason, sparsity = _wavelet_solve(
+            A, values, float(allowed[c]), settings
+        )
+        images.append(basis.adjoint(coefficients).reshape(shape))
+        iterations.append(count)
+        stopped.append(reason)
+    return _Solved(np.stack(images, axis=-1), iterations, stopped, sparsity)
 
 
 def _same_patterns(acquisitions: Sequence[Acquisition]) -> list[Channels]:
