@@ -14,16 +14,21 @@ GRID = (32, 32)
 
 @pytest.fixture(scope="module")
 def problem():
-    """Noisy sparse rows: pursuits stop on noise, held-back rows and budgets alike."""
+    """Noisy rows, sparse (they stop on noise) and smooth (they stop on held-back rows and
+    budgets, and auto takes some of them to DB8)."""
     rng = np.random.default_rng(3)
     signs = bernoulli_signs(5, GRID, 400).astype(np.float32)
     truth = np.zeros((48, GRID[0] * GRID[1]))
-    for row in truth:
+    for row in truth[:32]:
         row[rng.choice(truth.shape[1], rng.integers(1, 30), replace=False)] = rng.uniform(0, 1)
+    yy, xx = np.mgrid[: GRID[0], : GRID[1]]
+    for row in truth[32:]:
+        cy, cx = rng.uniform(0, GRID[0], 2)
+        row[:] = np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * 6.0**2)).ravel()
     measurements = signs.astype(np.float64) @ truth.T
     noise = np.full(48, 0.05)
     measurements += rng.normal(0, 0.05, measurements.shape)
-    return signs, measurements.astype(np.float32), noise
+    return signs, measurements.astype(np.float32), noise, truth.sum(axis=1)
 
 
 def _same(first, second) -> None:
@@ -32,23 +37,29 @@ def _same(first, second) -> None:
 
 
 def test_a_dask_cluster_gives_the_same_transport_as_this_machine(problem):
-    signs, measurements, noise = problem
-    settings = TransportSettings(block=8)
-    here = reconstruct_transport(signs, measurements, noise, GRID, settings).coefficients
+    signs, measurements, noise, flood = problem
     with distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None
     ) as cluster:
-        remote = TransportSettings(block=8, scheduler=cluster.scheduler_address)
-        there = reconstruct_transport(signs, measurements, noise, GRID, remote).coefficients
-    _same(here, there)
+        for basis in ("identity", "db8", "auto"):
+            settings = TransportSettings(basis=basis, block=8)
+            here = reconstruct_transport(signs, measurements, noise, GRID, settings, flood=flood)
+            remote = TransportSettings(basis=basis, block=8, scheduler=cluster.scheduler_address)
+            there = reconstruct_transport(signs, measurements, noise, GRID, remote, flood=flood)
+            _same(here.coefficients, there.coefficients)
+            np.testing.assert_array_equal(here.basis, there.basis)
 
 
 def test_workers_start_a_local_cluster_of_processes(problem):
-    signs, measurements, noise = problem
-    here = reconstruct_transport(signs, measurements, noise, GRID, TransportSettings(block=16))
-    local = TransportSettings(block=16, workers=2)
-    there = reconstruct_transport(signs, measurements, noise, GRID, local)
+    """With auto, whose problem holds Aᵀ in both bases and whose blocks solve in both."""
+    signs, measurements, noise, flood = problem
+    settings = TransportSettings(basis="auto", block=16)
+    here = reconstruct_transport(signs, measurements, noise, GRID, settings, flood=flood)
+    local = TransportSettings(basis="auto", block=16, workers=2)
+    there = reconstruct_transport(signs, measurements, noise, GRID, local, flood=flood)
     _same(here.coefficients, there.coefficients)
+    np.testing.assert_array_equal(here.basis, there.basis)
+    np.testing.assert_array_equal(here.error, there.error)
     assert here.stopped == there.stopped
 
 
@@ -56,9 +67,9 @@ def test_an_unreachable_scheduler_is_one_line(problem, monkeypatch):
     import dualpix.cluster
 
     monkeypatch.setattr(dualpix.cluster, "CONNECT_SECONDS", 0.5)
-    signs, measurements, noise = problem
+    signs, measurements, noise, flood = problem
     settings = TransportSettings(scheduler="tcp://127.0.0.1:9")
     with pytest.raises(DualpixError, match=r"cannot reach the dask scheduler at tcp://127\.0"):
-        reconstruct_transport(signs, measurements, noise, GRID, settings)
+        reconstruct_transport(signs, measurements, noise, GRID, settings, flood=flood)
     with pytest.raises(DualpixError, match="not both"):
         TransportSettings(workers=2, scheduler="tcp://127.0.0.1:9")

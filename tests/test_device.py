@@ -5,8 +5,9 @@ import pytest
 
 from dualpix.arrays import array_module
 from dualpix.errors import DualpixError
+from dualpix.operators import make_basis
 from dualpix.patterns import bernoulli_signs
-from dualpix.screening import solve_block
+from dualpix.screening import solve_block, solve_in_bases
 from dualpix.solvers.batched import Rule
 from dualpix.transport import TransportSettings, reconstruct_transport
 
@@ -15,7 +16,7 @@ CUPY_HAS = {
     "abs", "all", "any", "arange", "argmax", "argpartition", "argsort", "asarray",
     "broadcast_to", "concatenate", "cumsum", "diagonal", "eye", "flatnonzero", "float32",
     "float64", "full", "inf", "int8", "int64", "matmul", "max", "minimum", "nonzero", "ones",
-    "pad", "searchsorted", "sqrt", "sum", "take", "take_along_axis", "where", "zeros",
+    "pad", "searchsorted", "sqrt", "sum", "take", "take_along_axis", "uint8", "where", "zeros",
     "zeros_like",
 }  # fmt: skip
 """what the solver may call on its array module: each is in CuPy's documented API"""
@@ -57,6 +58,26 @@ def test_the_solver_needs_only_what_cupy_has():
     expected = solve_block(*arguments, np)
     restricted = solve_block(*arguments, CupyLike())
     for name in ("cells", "values", "size", "stopped"):
+        np.testing.assert_array_equal(getattr(restricted, name), getattr(expected, name))
+
+
+def test_choosing_between_bases_needs_only_what_cupy_has():
+    """Sparse rows and smooth ones (wide spots), so that some pixels are pursued in DB8 too."""
+    signs, truth, _ = _problem()
+    yy, xx = np.mgrid[: GRID[0], : GRID[1]]
+    for row, centre in zip(truth[::2], np.linspace(4, 28, 20), strict=True):
+        row[:] = np.exp(-((yy - centre) ** 2 + (xx - 16) ** 2) / 50.0).ravel()
+    y = (truth @ signs.T.astype(np.float64)).astype(np.float32)
+    bases = [make_basis(name, GRID) for name in ("identity", "db8")]
+    atoms = [np.ascontiguousarray(basis.analyze_rows(signs).T) for basis in bases]
+    totals = [basis.forward(np.ones(GRID[0] * GRID[1], np.float32)) for basis in bases]
+    arguments = (atoms, totals, y, np.full(len(y), 1e-6), truth.sum(axis=1), GRID)
+    arguments += (Rule("romp", 150, 15, 10), 300, 0.1)
+    expected, chosen = solve_in_bases(*arguments, np)
+    restricted, restricted_chosen = solve_in_bases(*arguments, CupyLike())
+    assert 0 < chosen.sum() < len(y)
+    np.testing.assert_array_equal(restricted_chosen, chosen)
+    for name in ("cells", "values", "size", "stopped", "error"):
         np.testing.assert_array_equal(getattr(restricted, name), getattr(expected, name))
 
 

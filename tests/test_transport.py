@@ -180,10 +180,12 @@ def test_validation_notices_a_wrong_transport_and_a_missing_validation_set(tmp_p
 
 
 def test_settings_are_checked():
-    with pytest.raises(DualpixError, match="unknown basis"):
+    with pytest.raises(DualpixError, match=r"unknown basis 'fourier'; use one of .*auto"):
         TransportSettings(basis="fourier")
     with pytest.raises(DualpixError, match="at least the sparsity"):
         TransportSettings(pool=10)
+    with pytest.raises(DualpixError, match=r"basis auto .* held-back patterns: give a check > 0"):
+        TransportSettings(basis="auto", check=0.0)
 
 
 def test_wavelet_level_is_stored_and_transposed_images_are_refused(tmp_path):
@@ -210,6 +212,48 @@ def test_worker_processes_give_the_same_transport_as_one_process(patterns):
         for w in (1, 2)
     ]
     assert (results[0] != results[1]).nnz == 0
+
+
+def _blobs(count: int, sigma: float, seed: int) -> np.ndarray:
+    """Rows that are Gaussian spots on the grid: a defocused direct footprint for small
+    ``sigma`` (a few cells, sparse in space), diffuse interreflection for large (smooth)."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[: GRID[0], : GRID[1]]
+    rows = np.zeros((count, GRID[0] * GRID[1]))
+    for row in rows:
+        cy, cx = rng.uniform(8, GRID[0] - 8, 2)
+        spot = np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * sigma**2))
+        row[:] = np.where(spot > 1e-3, spot, 0.0).ravel() * rng.uniform(0.5, 1.0)
+    return rows
+
+
+def test_auto_basis_keeps_space_for_direct_light_and_db8_for_diffuse_light(patterns):
+    """Per pixel, auto keeps the single-basis result that promises the least relighting error.
+
+    One block of direct pixels, one of diffuse ones: auto pursues a block in DB8 only for its
+    pixels that did not reach their noise level in space, and a pursuit's float32 products (so
+    a sensitive pixel's result) depend on which pixels share its block.
+    """
+    truth = np.vstack([_blobs(10, 0.7, seed=10), _blobs(10, 10.0, seed=11)])
+    measurements = (patterns.astype(np.float64) @ truth.T).astype(np.float32)
+    flood = truth.sum(axis=1)
+    runs_settings = {b: TransportSettings(basis=b, block=10) for b in ("identity", "db8", "auto")}
+    runs = {
+        basis: reconstruct_transport(
+            patterns, measurements, np.zeros(20), GRID, settings, flood=flood
+        )
+        for basis, settings in runs_settings.items()
+    }
+    auto = runs["auto"]
+    chosen = np.array(TransportSettings(basis="auto").bases)[auto.basis]
+    assert list(chosen) == ["identity"] * 10 + ["db8"] * 10
+    for pixel, basis in enumerate(chosen):
+        alone = runs[str(basis)]
+        assert auto.error[pixel] == alone.error[pixel]
+        assert (auto.coefficients[pixel] != alone.coefficients[pixel]).nnz == 0
+    assert np.all(runs["db8"].error[10:] < 0.5 * runs["identity"].error[10:])
+    with pytest.raises(DualpixError, match="flood-lit value too: give flood"):
+        reconstruct_transport(patterns, measurements, np.zeros(20), GRID, runs_settings["auto"])
 
 
 def _mixed(seed: int) -> tuple[LightTransport, np.ndarray]:

@@ -167,3 +167,48 @@ def test_integrated_camera_is_a_single_pixel_sensor_whose_image_is_the_dual(tmp_
     with h5py.File(scan) as handle:
         truth = handle["ground_truth/image"][()]
     np.testing.assert_allclose(np.load(out), truth, rtol=1e-4, atol=1e-4 * truth.max())
+
+
+def test_auto_basis_writes_a_mixed_transport_that_every_command_reads(tmp_path, capsys):
+    """Interreflection on: some pixels keep space, others take DB8, and the relit held-out
+    photographs are closer than with either basis alone (measured 9.0 % against 10.6 % in
+    space and 28.5 % in DB8); dual and relight read the mixed file."""
+    scan = tmp_path / "ir.h5"
+    camera = "camera://sim?scene=card&camera=24x24"
+    argv = ["scan", "transport", "--camera", camera, "--size", "32", "--patterns", "300"]
+    assert main([*argv, "--validation", "6", "--out", str(scan), "--quiet"]) == 0
+    errors = {}
+    for basis in ("identity", "db8", "auto"):
+        transport = tmp_path / f"T-{basis}.npz"
+        command = ["reconstruct", str(scan), "--out", str(transport), "--basis", basis, "--json"]
+        assert main(command) == 0
+        pixels = _json(capsys)["pixels_per_basis"]
+        assert main(["validate", str(transport), str(scan), "--json"]) == 0
+        errors[basis] = _json(capsys)["relative_error"]
+    assert pixels["identity"] > 0 and pixels["db8"] > 0
+    assert errors["auto"] < 0.95 * min(errors["identity"], errors["db8"])
+    (loaded,) = load_transports(transport)
+    assert loaded.basis == "mixed" and loaded.pixels_per_basis() == pixels
+    assert main(["dual", str(transport), "--out", str(tmp_path / "dual.npy")]) == 0
+    np.testing.assert_allclose(np.load(tmp_path / "dual.npy"), loaded.dual(), rtol=1e-6)
+    pattern = (np.random.default_rng(4).random((32, 32)) > 0.5).astype(np.uint8) * 255
+    Image.fromarray(pattern).save(tmp_path / "pattern.png")
+    out = tmp_path / "relit.npy"
+    command = ["relight", str(transport), "--pattern", str(tmp_path / "pattern.png")]
+    assert main([*command, "--out", str(out)]) == 0
+    np.testing.assert_allclose(np.load(out), loaded.relight(pattern / 255.0), rtol=1e-6)
+
+
+def test_auto_basis_on_a_colour_scan_gives_one_mixed_file_per_channel(tmp_path, capsys):
+    scan, transport = tmp_path / "c.h5", tmp_path / "T.npz"
+    camera = "camera://sim?scene=card&camera=16x16&colour=1"
+    argv = ["scan", "transport", "--camera", camera, "--size", "16", "--patterns", "150"]
+    assert main([*argv, "--validation", "4", "--out", str(scan), "--quiet"]) == 0
+    assert (
+        main(["reconstruct", str(scan), "--out", str(transport), "--basis", "auto", "--quiet"]) == 0
+    )
+    assert [t.basis for t in load_transports(transport)] == ["mixed"] * 3
+    assert main(["dual", str(transport), "--out", str(tmp_path / "dual.npy")]) == 0
+    assert np.load(tmp_path / "dual.npy").shape == (16, 16, 3)
+    assert main(["validate", str(transport), str(scan), "--json"]) == 0
+    assert _json(capsys)["patterns"] == 4

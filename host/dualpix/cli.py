@@ -5,6 +5,7 @@ import json
 import re
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 from dualpix.errors import DualpixError
@@ -106,7 +107,8 @@ def _build_parser() -> argparse.ArgumentParser:
     rec.add_argument(
         "--basis",
         help="single-pixel romp/omp/fista: db8 (default), haar, identity; transport: identity "
-        "(default, Eq. 8), db8 (Eq. 9), haar",
+        "(default, Eq. 8), db8 (Eq. 9), haar, auto (per pixel identity or db8, whichever "
+        "predicts its held-back patterns best; takes about as long as both)",
     )
     rec.add_argument("--level", type=int, help="wavelet levels (default: at least 3)")
     rec.add_argument("--sparsity", type=int, help="nonzeros (default k/5; transport 150)")
@@ -370,12 +372,18 @@ def _reconstruct_transport(args, acquisition) -> dict:
         transports = transport_from_scan(acquisition, settings, progress)
     paths = save_transports(args.out[0], transports)
     nonzeros = sum(t.matrix.nnz for t in transports)
+    pixels: Counter[str] = Counter()  # summed over channels
+    for transport in transports:
+        pixels.update(transport.pixels_per_basis())
+    shares = ", ".join(f"{name} {count}" for name, count in pixels.items())
     return {
         "summary": f"{acquisition.completed} patterns, {len(transports)} channel(s), "
-        f"{nonzeros} nonzeros, {settings.solver}/{settings.basis}",
+        f"{nonzeros} nonzeros, {settings.solver}/{settings.basis}"
+        + (f" (pixels: {shares})" if len(pixels) > 1 else ""),
         "out": [str(p) for p in paths],
         "patterns": acquisition.completed,
         "nonzeros": nonzeros,
+        "pixels_per_basis": dict(pixels),
     }
 
 

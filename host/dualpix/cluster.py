@@ -1,10 +1,10 @@
 """Transport blocks on a dask.distributed cluster: an existing one, or a local one started here.
 
-The shared problem (Aᵀ, n x k floats, by far the largest input) goes to each worker once, when
-the runner opens. Each task is one block of camera pixels: its measurements and tolerances
-travel with it (1 MB for 256 pixels and 1000 patterns) and its sparse solution comes back.
-Tasks are submitted a few per worker ahead and collected as they finish, so neither this
-process nor the scheduler ever holds more than that window of blocks.
+The shared problem (Aᵀ in each basis, n x k floats, by far the largest input) goes to each
+worker once, when the runner opens. Each task is one block of camera pixels: its measurements
+and tolerances travel with it (1 MB for 256 pixels and 1000 patterns) and its sparse solution
+comes back. Tasks are submitted a few per worker ahead and collected as they finish, so neither
+this process nor the scheduler ever holds more than that window of blocks.
 """
 
 import logging
@@ -65,8 +65,8 @@ def _run(client: Any, shared: Any, tasks: Iterable[Task]) -> Iterator[tuple[Any,
     running = as_completed()
 
     def submit() -> None:
-        for key, y, tol in queue:
-            future = client.submit(_solve, shared, y, tol, pure=False)
+        for key, *block in queue:
+            future = client.submit(_solve, shared, *block, pure=False)
             keys[future] = key
             running.add(future)
             return
@@ -78,5 +78,5 @@ def _run(client: Any, shared: Any, tasks: Iterable[Task]) -> Iterator[tuple[Any,
         submit()
 
 
-def _solve(problem: BlockProblem, y, tol) -> BlockOutput:
-    return problem.solve(y, tol)
+def _solve(problem: BlockProblem, y, tol, flood) -> BlockOutput:
+    return problem.solve(y, tol, flood)

@@ -29,6 +29,7 @@ class LinearOperator:
 class Basis(LinearOperator):
     """An orthonormal basis Ψ of images: forward analyses, adjoint synthesises."""
 
+    name: str
     image_shape: tuple[int, int]
 
     @property

@@ -15,30 +15,36 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from dualpix.arrays import array_module, to_host
-from dualpix.screening import solve_block
+from dualpix.screening import solve_in_bases
 from dualpix.solvers.batched import Rule
 
 
 class BlockOutput(NamedTuple):
-    """Per pixel of a block (numpy): nonzero cells and values (first ``size[b]``), how it ended."""
+    """Per pixel of a block (numpy): nonzero cells and values (first ``size[b]``), how it ended,
+    its held-back rows' prediction error and the index of the basis it is in."""
 
     cells: np.ndarray
     values: np.ndarray
     size: np.ndarray
     iterations: np.ndarray
     stopped: np.ndarray
+    error: np.ndarray
+    basis: np.ndarray
 
 
-Task = tuple[Any, np.ndarray, np.ndarray]
-"""a block to solve: its key, its measurements y (B, k) float32 and tolerances (B,)"""
+Task = tuple[Any, np.ndarray, np.ndarray, np.ndarray | None]
+"""a block to solve: its key, its measurements y (B, k) float32, tolerances (B,) and flood-lit
+values (B,) (None with one basis)"""
 Runner = Callable[[Iterable[Task]], Iterator[tuple[Any, BlockOutput]]]
 
 
 @dataclass
 class BlockProblem:
-    """What every block shares: Aᵀ (n x k float32), the basis layout and the solver settings."""
+    """What every block shares: Aᵀ (n x k float32) and Ψ 1 (n,) in each candidate basis, their
+    2-D layout (the pattern grid) and the solver settings."""
 
-    atoms: np.ndarray
+    atoms: tuple[np.ndarray, ...]
+    totals: tuple[np.ndarray, ...]
     layout: tuple[int, int]
     rule: Rule
     pool: int
@@ -49,26 +55,28 @@ class BlockProblem:
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_on_device": None}  # a GPU copy stays where it was made
 
-    def solve(self, y: np.ndarray, tol: np.ndarray) -> BlockOutput:
+    def solve(self, y: np.ndarray, tol: np.ndarray, flood: np.ndarray | None) -> BlockOutput:
         xp = array_module(self.device)
         if self._on_device is None:
-            self._on_device = xp.asarray(self.atoms)
-        solution = solve_block(
-            self._on_device,
+            self._on_device = (
+                [xp.asarray(atoms) for atoms in self.atoms],
+                [xp.asarray(totals) for totals in self.totals],
+            )
+        atoms, totals = self._on_device
+        solution, basis = solve_in_bases(
+            atoms,
+            totals,
             xp.asarray(y),
             xp.asarray(tol),
+            None if flood is None else xp.asarray(flood),
             self.layout,
             self.rule,
             self.pool,
             self.check,
             xp,
         )
-        return BlockOutput(
-            *(
-                to_host(getattr(solution, name))
-                for name in ("cells", "values", "size", "iterations", "stopped")
-            )
-        )
+        fields = ("cells", "values", "size", "iterations", "stopped", "error")
+        return BlockOutput(*(to_host(getattr(solution, name)) for name in fields), to_host(basis))
 
 
 @contextmanager
@@ -127,9 +135,11 @@ def _one_blas_thread() -> Any:
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def _solve(arguments: tuple[BlockProblem, Any, np.ndarray, np.ndarray]) -> tuple[Any, BlockOutput]:
-    problem, key, y, tol = arguments
-    return key, problem.solve(y, tol)
+def _solve(
+    arguments: tuple[BlockProblem, Any, np.ndarray, np.ndarray, np.ndarray | None],
+) -> tuple[Any, BlockOutput]:
+    problem, key, *block = arguments
+    return key, problem.solve(*block)
 
 
 def _solve_shared(task: Task) -> tuple[Any, BlockOutput]:

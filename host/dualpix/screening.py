@@ -59,6 +59,67 @@ class BlockSolution:
     """held-back rows' prediction error (or ‖residual‖ without held-back rows): lower is better"""
 
 
+def solve_in_bases(
+    atoms: list[Any],
+    totals: list[Any],
+    y: Any,
+    tol: Any,
+    flood: Any,
+    layout: tuple[int, int],
+    rule: Rule,
+    pool: int,
+    check: float,
+    xp: Any = np,
+) -> tuple[BlockSolution, Any]:
+    """A block solved in each basis of ``atoms`` (one Aᵀ per basis, the preferred first), each
+    pixel keeping the result that promises the least relighting error: that result and the
+    index of its basis.
+
+    ``totals`` is Ψ 1 per basis (what each coefficient adds to a pixel's flood-lit value) and
+    ``flood`` (B,) each pixel's measured flood-lit value T 1, which no pursuit fits: the ±1
+    patterns hardly see a reflectance function's mean, but a photograph is mostly that (see
+    ``_relight_score``). A pixel that reached its noise level is not pursued again. With one
+    basis, ``totals`` and ``flood`` are not used.
+    """
+    best = solve_block(atoms[0], y, tol, layout, rule, pool, check, xp)
+    basis = xp.zeros(len(y), dtype=xp.uint8)
+    if len(atoms) == 1:
+        return best, basis
+    rows = _held_back(y.shape[1], check) or y.shape[1]
+    score = _relight_score(best, totals[0], flood, rows, xp)
+    for index in range(1, len(atoms)):
+        todo = xp.flatnonzero(best.stopped != _TOLERANCE)
+        if len(todo) == 0:
+            break
+        trial = solve_block(atoms[index], y[todo], tol[todo], layout, rule, pool, check, xp)
+        trial_score = _relight_score(trial, totals[index], flood[todo], rows, xp)
+        improved = xp.flatnonzero(trial_score < score[todo])
+        where = todo[improved]
+        best = _replace(best, _select(trial, improved), where, xp)
+        score[where] = trial_score[improved]
+        basis[where] = index
+    return best, basis
+
+
+def _relight_score(solution: BlockSolution, totals: Any, flood: Any, rows: int, xp: Any) -> Any:
+    """(1ᵀe)² + ‖e‖² per pixel, e = t̂ − t its reflectance function's error: 4 x its expected
+    squared error relighting a pattern with each cell lit or not at random, (1 + s) / 2.
+
+    1ᵀe is the predicted flood-lit value less the measured one; ‖e‖² is what one ±1 pattern's
+    prediction misses, on average over the ``rows`` rows ``solution.error`` is measured on
+    (held-back rows, never fitted). Both are measured, not fitted, and in the same units in
+    every basis, so the scores of different bases compare directly.
+    """
+    present = xp.arange(solution.cells.shape[1])[None, :] < solution.size[:, None]
+    predicted = xp.sum(xp.where(present, solution.values * totals[solution.cells], 0.0), axis=1)
+    return (predicted - flood) ** 2 + solution.error**2 / rows
+
+
+def _held_back(k: int, check: float) -> int:
+    """How many of the k rows a pursuit holds back to decide where it stops (0: none)."""
+    return round(check * k) if check > 0 else 0
+
+
 def solve_block(
     atoms: Any,
     y: Any,
@@ -75,7 +136,7 @@ def solve_block(
     pixel, ``check`` the share of rows held back to decide where pursuits stop (0: none).
     """
     y = y.astype(xp.float32)
-    fit = y.shape[1] - round(check * y.shape[1]) if check > 0 else None
+    fit = y.shape[1] - _held_back(y.shape[1], check) if check > 0 else None
     correlations = xp.abs(xp.matmul(y, atoms.T))
     pools = _pools(correlations, *_seeds(correlations, y, xp), layout, pool, xp)
     best = _pursue(atoms, pools, y, tol, rule, fit, xp)

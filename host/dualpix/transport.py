@@ -9,6 +9,7 @@ measurements are indistinguishable from noise are skipped.
 
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse
@@ -16,12 +17,15 @@ import scipy.sparse
 from dualpix.arrays import DEVICES
 from dualpix.errors import DualpixError
 from dualpix.noise import differential_noise
-from dualpix.operators import make_basis
+from dualpix.operators import Basis, make_basis
 from dualpix.runners import BlockProblem, Runner, open_runner
 from dualpix.solvers.batched import STOP_REASONS, Rule
 
 SOLVERS = ("romp", "omp")
 BASES = ("identity", "db8", "haar")
+AUTO = "auto"
+AUTO_BASES = ("identity", "db8")
+"""what ``basis="auto"`` chooses from, per pixel: Eq. 8 first (the paper's usual case), Eq. 9"""
 NOISE_SIGMAS = 3.0
 """a pixel is lit when its energy exceeds pure noise by this many standard deviations"""
 RESIDUAL_FLOOR = 1e-6
@@ -34,6 +38,8 @@ class TransportSettings:
 
     solver: str = "romp"
     basis: str = "identity"
+    """one of BASES, or "auto": per pixel, whichever of AUTO_BASES predicts its held-back rows
+    best (about the time of both; a mixed transport)"""
     sparsity: int = 150
     group_cap: int = 15
     max_iterations: int = 10
@@ -53,8 +59,10 @@ class TransportSettings:
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
             raise DualpixError(f"unknown solver {self.solver!r}; use one of {', '.join(SOLVERS)}")
-        if self.basis not in BASES:
-            raise DualpixError(f"unknown basis {self.basis!r}; use one of {', '.join(BASES)}")
+        if self.basis not in (*BASES, AUTO):
+            raise DualpixError(
+                f"unknown basis {self.basis!r}; use one of {', '.join((*BASES, AUTO))}"
+            )
         if self.device not in DEVICES:
             raise DualpixError(f"unknown device {self.device!r}; use one of {', '.join(DEVICES)}")
         if self.workers is not None and self.workers < 1:
@@ -68,6 +76,16 @@ class TransportSettings:
             raise DualpixError(f"--check {self.check} must be in [0, 0.5)")
         if self.pool is not None and self.pool < self.sparsity:
             raise DualpixError(f"--pool {self.pool} must be at least the sparsity")
+        if self.basis == AUTO and self.check == 0:
+            raise DualpixError(
+                "basis auto compares the bases on held-back patterns: give a check > 0 "
+                "(the default 0.1 holds back 10 %)"
+            )
+
+    @property
+    def bases(self) -> tuple[str, ...]:
+        """The bases each pixel is solved in, the preferred first."""
+        return AUTO_BASES if self.basis == AUTO else (self.basis,)
 
     @property
     def rule(self) -> Rule:
@@ -79,11 +97,24 @@ class TransportSettings:
 @dataclass(frozen=True)
 class TransportResult:
     coefficients: scipy.sparse.csr_matrix
-    """camera pixels x cells, in the settings' basis"""
+    """camera pixels x cells, each row in its pixel's basis"""
+    basis: np.ndarray
+    """per camera pixel, the index into the settings' ``bases`` of its basis (0 if skipped)"""
+    error: np.ndarray
+    """per camera pixel, its held-back rows' prediction error (NaN if skipped)"""
     lit: int
     skipped: int
     iterations: np.ndarray
     stopped: dict
+
+
+class Channel(NamedTuple):
+    """One channel's data: y₊ − y₋ (k x r), the noise level per pixel (r,) and, where known,
+    each pixel's flood-lit value T 1 (r,): the mean of y₊ + y₋ less twice the dark level."""
+
+    measurements: np.ndarray
+    noise: np.ndarray
+    flood: np.ndarray | None = None
 
 
 def reconstruct_transport(
@@ -93,47 +124,55 @@ def reconstruct_transport(
     projector_shape: tuple[int, int],
     settings: TransportSettings = TransportSettings(),
     progress=None,
+    flood: np.ndarray | None = None,
 ) -> TransportResult:
     """Solve yᵢ = A tᵢ for every pixel column of ``measurements`` (k x r).
 
-    ``signs`` is the k x n ±1 pattern matrix, ``noise`` the per-pixel noise level (r,).
-    ``progress(done, total)`` is called after each block.
+    ``signs`` is the k x n ±1 pattern matrix, ``noise`` the per-pixel noise level (r,),
+    ``flood`` the per-pixel flood-lit value (r,), which ``basis="auto"`` needs to compare
+    bases. ``progress(done, total)`` is called after each block.
     """
-    (result,) = _reconstruct(signs, [(measurements, noise)], projector_shape, settings, progress)
+    channel = Channel(measurements, noise, flood)
+    (result,) = _reconstruct(signs, [channel], projector_shape, settings, progress)
     return result
 
 
 def _reconstruct(
     signs: np.ndarray,
-    channels: Iterable[tuple[np.ndarray, np.ndarray]],
+    channels: Iterable[Channel],
     projector_shape: tuple[int, int],
     settings: TransportSettings,
     progress,
 ) -> Iterator[TransportResult]:
-    """Each channel's (measurements, noise) solved in turn with one Aᵀ and one runner."""
-    atoms = _atoms(signs, projector_shape, settings.basis)
-    pool = min(atoms.shape[0], settings.pool or 2 * settings.sparsity)
+    """Each channel solved in turn with one Aᵀ per basis and one runner."""
+    bases = [make_basis(name, projector_shape) for name in settings.bases]
+    atoms = tuple(_atoms(signs, basis) for basis in bases)
+    totals = tuple(basis.forward(np.ones(signs.shape[1], np.float32)) for basis in bases)
+    pool = min(signs.shape[1], settings.pool or 2 * settings.sparsity)
     problem = BlockProblem(
-        atoms, projector_shape, settings.rule, pool, settings.check, settings.device
+        atoms, totals, projector_shape, settings.rule, pool, settings.check, settings.device
     )
     with open_runner(problem, settings.workers, settings.scheduler) as run:
-        for measurements, noise in channels:
-            yield _solve_channel(run, signs.shape, measurements, noise, settings.block, progress)
+        for channel in channels:
+            if len(bases) > 1 and channel.flood is None:
+                raise DualpixError(
+                    "basis auto compares bases on each pixel's flood-lit value too: give flood, "
+                    "the mean of y₊ + y₋ less twice the dark level"
+                )
+            yield _solve_channel(run, signs.shape, channel, settings.block, progress)
 
 
 def _solve_channel(
-    run: Runner,
-    shape: tuple[int, int],
-    measurements: np.ndarray,
-    noise: np.ndarray,
-    block: int,
-    progress,
+    run: Runner, shape: tuple[int, int], channel: Channel, block: int, progress
 ) -> TransportResult:
     k, n = shape
+    measurements, noise, flood = channel
     if measurements.shape[0] != k or noise.shape != measurements.shape[1:]:
         raise DualpixError(
             f"measurements {measurements.shape} and noise {noise.shape} do not match {k} patterns"
         )
+    if flood is not None and np.shape(flood) != noise.shape:
+        raise DualpixError(f"flood {np.shape(flood)} does not match noise {noise.shape}")
     energy = np.einsum("kr,kr->r", measurements, measurements, dtype=np.float64)
     lit = energy > k * noise**2 * (1.0 + NOISE_SIGMAS * np.sqrt(2.0 / k))
     lit &= energy > 0
@@ -142,12 +181,21 @@ def _solve_channel(
         np.sqrt(k) * noise / np.sqrt(np.maximum(energy, 1e-300)), RESIDUAL_FLOOR
     )[pixels]
     rows = np.ascontiguousarray(measurements[:, pixels].T, dtype=np.float32)
-    starts = range(0, len(pixels), block)
+    floods = None if flood is None else np.asarray(flood, dtype=np.float64)[pixels]
     tasks = (
-        (start, rows[start : start + block], tolerances[start : start + block]) for start in starts
+        (
+            start,
+            rows[start : start + block],
+            tolerances[start : start + block],
+            None if floods is None else floods[start : start + block],
+        )
+        for start in range(0, len(pixels), block)
     )
     parts: dict = {}
-    iterations = np.zeros(measurements.shape[1], dtype=np.int32)
+    r = measurements.shape[1]
+    iterations = np.zeros(r, dtype=np.int32)
+    basis = np.zeros(r, dtype=np.uint8)
+    error = np.full(r, np.nan, dtype=np.float32)
     stopped: dict = {}
     done = 0
     for start, output in run(tasks):
@@ -159,6 +207,8 @@ def _solve_channel(
             output.values[present],
         )
         iterations[block_pixels] = output.iterations
+        basis[block_pixels] = output.basis
+        error[block_pixels] = output.error
         for code, count in zip(*np.unique(output.stopped, return_counts=True), strict=True):
             stopped[STOP_REASONS[code]] = stopped.get(STOP_REASONS[code], 0) + int(count)
         done += len(block_pixels)
@@ -168,17 +218,17 @@ def _solve_channel(
     row, column, value = (
         np.concatenate([part[i] for part in ordered] or [np.empty(0, int)]) for i in range(3)
     )
-    coefficients = scipy.sparse.csr_matrix(
-        (value.astype(np.float32), (row, column)), shape=(measurements.shape[1], n)
+    coefficients = scipy.sparse.csr_matrix((value.astype(np.float32), (row, column)), shape=(r, n))
+    return TransportResult(
+        coefficients, basis, error, len(pixels), int((~lit).sum()), iterations, stopped
     )
-    return TransportResult(coefficients, len(pixels), int((~lit).sum()), iterations, stopped)
 
 
-def _atoms(signs: np.ndarray, projector_shape: tuple[int, int], basis: str) -> np.ndarray:
+def _atoms(signs: np.ndarray, basis: Basis) -> np.ndarray:
     """Aᵀ as a C-ordered n x k float32 array: row j is atom j seen through every pattern."""
     patterns = np.asarray(signs, dtype=np.float32)
-    if basis != "identity":
-        patterns = make_basis(basis, projector_shape).analyze_rows(patterns)
+    if basis.name != "identity":
+        patterns = basis.analyze_rows(patterns)
     return np.ascontiguousarray(patterns.T)
 
 
@@ -186,7 +236,7 @@ def transport_from_scan(
     acquisition, settings: TransportSettings = TransportSettings(), progress=None
 ) -> list:
     """One :class:`LightTransport` per colour channel of a transport acquisition."""
-    from dualpix.lighttransport import LightTransport
+    from dualpix.lighttransport import MIXED, LightTransport
 
     if acquisition.mode != "transport":
         raise DualpixError(
@@ -197,21 +247,29 @@ def transport_from_scan(
     camera_shape = positive.shape[1:3]
     channels = positive.shape[3] if positive.ndim == 4 else 1
     signs = acquisition.signs(np.float32)
-    level = None
-    if settings.basis != "identity":
-        level = make_basis(settings.basis, acquisition.pattern_shape).level
+    bases = tuple(
+        (name, None if name == "identity" else make_basis(name, acquisition.pattern_shape).level)
+        for name in settings.bases
+    )
 
-    def channel_data() -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    dark = acquisition.dark if acquisition.dark is not None else np.zeros(positive.shape[1:])
+
+    def channel_data() -> Iterator[Channel]:
         for c in range(channels):
-            up = positive[..., c] if channels > 1 else positive
-            down = negative[..., c] if channels > 1 else negative
-            measurements = (up - down).reshape(k, -1)
-            yield measurements, differential_noise(up.reshape(k, -1), down.reshape(k, -1))
+            up, down, dark_level = (
+                values[..., c] if channels > 1 else values for values in (positive, negative, dark)
+            )
+            up, down = up.reshape(k, -1), down.reshape(k, -1)
+            flood = up.mean(axis=0, dtype=np.float64) + down.mean(axis=0, dtype=np.float64)
+            flood -= 2.0 * dark_level.reshape(-1)
+            yield Channel(up - down, differential_noise(up, down), flood)
 
     results = _reconstruct(signs, channel_data(), acquisition.pattern_shape, settings, progress)
+    shapes = (camera_shape, acquisition.pattern_shape)
+    if len(bases) == 1:
+        ((basis, level),) = bases
+        return [LightTransport(result.coefficients, *shapes, basis, level) for result in results]
     return [
-        LightTransport(
-            result.coefficients, camera_shape, acquisition.pattern_shape, settings.basis, level
-        )
+        LightTransport(result.coefficients, *shapes, MIXED, bases=bases, row_basis=result.basis)
         for result in results
     ]
