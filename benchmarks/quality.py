@@ -183,12 +183,23 @@ def main() -> None:
                             )
     plot(rows, solvers, args.plot)
     print(f"plot: {args.plot}")
-    best = [
-        max(row[f"{s}_psnr"] for s in solvers if f"{s}_psnr" in row) - row["oracle_psnr"]
+    margins = {
+        row["image"]: round(
+            max(row[f"{s}_psnr"] for s in solvers if f"{s}_psnr" in row) - row["oracle_psnr"], 2
+        )
         for row in rows
         if row["ratio"] == 0.1 and row["noise"] == "off"
-    ]
-    summary = {"best_minus_oracle_at_10pct_mean_db": round(float(np.mean(best)), 2)} if best else {}
+    }
+    summary = {}
+    if margins:
+        print(
+            "best solver over the best k/5-term DB8 at 10 %, noise-free: "
+            + ", ".join(f"{name} {margin:+.2f} dB" for name, margin in margins.items())
+        )
+        summary = {
+            "best_minus_oracle_at_10pct_db": margins,
+            "best_minus_oracle_at_10pct_mean_db": round(float(np.mean([*margins.values()])), 2),
+        }
     rounded = [
         {k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()} for row in rows
     ]
