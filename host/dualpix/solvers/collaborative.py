@@ -130,7 +130,8 @@ def _aggregate(
     h, w = shape
     corner_y, corner_x = np.divmod(corners, w - PATCH + 1)
     offset = np.arange(PATCH)
-    pixels = (corner_y[..., None, None] + offset[:, None]) * w + corner_x[..., None, None] + offset
+    within = (offset[:, None] * w + offset).ravel()  # a patch's pixels from its corner
+    pixels = (corner_y * w + corner_x)[..., None] + within
     window = np.outer(np.kaiser(PATCH, KAISER_BETA), np.kaiser(PATCH, KAISER_BETA)).ravel()
     weight = np.broadcast_to(weights[:, None, None] * window, estimates.shape).ravel()
     numerator = np.bincount(pixels.ravel(), weight * estimates.ravel(), h * w)
