@@ -10,7 +10,8 @@ simulated card scene, noise-free. Measured in one run:
     afresh, timed on a random sample of lit pixels and extrapolated to all lit pixels. Its
     relighting error on the held-out patterns is measured on that sample, and so is the
     command's (from the transport it wrote), so the two errors compare like with like.
-Scenes: interreflection off and on; with it on, the DB8 basis (Eq. 9) is compared too.
+Scenes: interreflection off and on; with it on, the DB8 basis (Eq. 9) is compared too, and
+``--basis auto`` (space or DB8 per pixel; each JSON row has the pixels in each basis).
 The load average is printed with every row: timings on a shared machine are only as good as
 the load lets them be. Prints a table, then one JSON line with every figure.
 
@@ -135,7 +136,7 @@ def main() -> None:
     parser.add_argument("--grid", type=int, default=256)
     parser.add_argument("--patterns", type=int, default=1000)
     args = parser.parse_args()
-    cases = [("off", 0.0, "identity"), ("on", None, "identity"), ("on", None, "db8")]
+    cases = [("off", 0.0, "identity")] + [("on", None, b) for b in ("identity", "db8", "auto")]
     rows = []
     print(
         f"{'interrefl.':>10} {'basis':>8} | {'lit px':>7} {'seconds':>8} {'peak GiB':>8} "
@@ -160,9 +161,10 @@ def main() -> None:
             scene, scan, sample, lights, photos, per_pixel, reference_error = scenes[label]
             out = work / f"T-{label}-{basis}.npz"
             started_load = load()
-            seconds, peak, _ = run(
-                ["reconstruct", str(scan), "--out", str(out), "--basis", basis, "--quiet"]
+            seconds, peak, text = run(
+                ["reconstruct", str(scan), "--out", str(out), "--basis", basis, "--json"]
             )
+            pixels = json.loads(text.strip().splitlines()[-1])["pixels_per_basis"]
             _, _, text = run(["validate", str(out), str(scan), "--json"])
             report = json.loads(text.strip().splitlines()[-1])
             (transport,) = load_transports(out)
@@ -182,6 +184,7 @@ def main() -> None:
                 "reference_seconds": per_pixel * lit,
                 "reference_sample_error_pct": 100 * reference_error,
                 "speedup": per_pixel * lit / seconds,
+                "pixels_per_basis": pixels,
             }
             rows.append(row)
             print(

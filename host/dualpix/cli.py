@@ -108,7 +108,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "--basis",
         help="single-pixel romp/omp/fista: db8 (default), haar, identity; transport: identity "
         "(default, Eq. 8), db8 (Eq. 9), haar, auto (per pixel identity or db8, whichever "
-        "predicts its held-back patterns best; takes about as long as both)",
+        "predicts its held-back patterns and flood value better; takes about as long as both)",
     )
     rec.add_argument("--level", type=int, help="wavelet levels (default: at least 3)")
     rec.add_argument("--sparsity", type=int, help="nonzeros (default k/5; transport 150)")

@@ -1,10 +1,10 @@
 """Transport blocks on a dask.distributed cluster: an existing one, or a local one started here.
 
 The shared problem (Aᵀ in each basis, n x k floats, by far the largest input) goes to each
-worker once, when the runner opens. Each task is one block of camera pixels: its measurements
-and tolerances travel with it (1 MB for 256 pixels and 1000 patterns) and its sparse solution
-comes back. Tasks are submitted a few per worker ahead and collected as they finish, so neither
-this process nor the scheduler ever holds more than that window of blocks.
+worker once, when the runner opens. Each task is one block of camera pixels: its measurements,
+tolerances and flood values travel with it (1 MB for 256 pixels and 1000 patterns) and its
+sparse solution comes back. Tasks are submitted a few per worker ahead and collected as they
+finish, so neither this process nor the scheduler ever holds more than that window of blocks.
 """
 
 import logging

@@ -39,7 +39,7 @@ class TransportSettings:
     solver: str = "romp"
     basis: str = "identity"
     """one of BASES, or "auto": per pixel, whichever of AUTO_BASES predicts its held-back rows
-    best (about the time of both; a mixed transport)"""
+    and flood-lit value better (about the time of both; a mixed transport)"""
     sparsity: int = 150
     group_cap: int = 15
     max_iterations: int = 10
