@@ -322,4 +322,3 @@ def test_identity_basis_dense_int8_patterns():
     y = signs.astype(np.float64) @ x
     result = romp(op.dense, y, 2 * s)
     assert _rel_error(result.coefficients, x) < 1e-6
-

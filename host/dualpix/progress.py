@@ -42,8 +42,7 @@ class ProgressBar:
 
     def note(self, text: str) -> None:
         if not self._bar.disable:
-            self._console.print(f"dualpix: warning: {text}", markup=False, highlight=False
-            )
+            self._console.print(f"dualpix: warning: {text}", markup=False, highlight=False)
 
     def __exit__(self, *exc) -> None:
         self._bar.__exit__(*exc)
