@@ -50,6 +50,15 @@ def test_amp_recovers_texture_that_tv_smears():
     assert found.stopped == "converged" and found.image.min() >= 0.0
 
 
+def test_amp_on_two_threads_gives_the_one_thread_result():
+    truth = texture(32)
+    signs = bernoulli_signs(5, truth.shape, 300)
+    y = signs @ truth.ravel()
+    one, two = (denoising_amp(signs, y, truth.shape, truth.sum(), 5, threads=t) for t in (1, 2))
+    np.testing.assert_array_equal(one.image, two.image)
+    assert one.iterations == two.iterations
+
+
 def test_amp_takes_the_mean_from_the_sum_and_repeats_itself_exactly():
     truth = texture(32)
     signs = bernoulli_signs(2, truth.shape, 300)

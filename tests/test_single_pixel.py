@@ -59,17 +59,20 @@ def test_default_reconstruction_is_tv_and_far_better_than_the_papers_romp(small_
     assert psnr(romp.image, truth) > 20.0
 
 
-def test_amp_matches_tv_on_a_cartoon_scan_and_solves_each_channel(small_scan):
+def test_amp_matches_tv_on_a_cartoon_scan_and_solves_each_channel(small_scan, monkeypatch):
     acquisition = read_acquisition(small_scan)
     with h5py.File(small_scan) as handle:
         truth = handle["ground_truth/image"][()]
+    monkeypatch.setattr("dualpix.blas.os.getloadavg", lambda: (0.0, 0.0, 0.0))  # idle
     amp = reconstruct_single_pixel(acquisition, SinglePixelSettings(solver="amp"))
     tv = reconstruct_single_pixel(acquisition)
     # measured 33.12 dB against TV's 33.08 (a 64x64 cartoon: little texture to gain on)
     assert psnr(amp.image, truth) > max(32.0, psnr(tv.image, truth) - 0.5)
     assert amp.sparsity is None and len(amp.iterations) == 1
+    monkeypatch.setattr("dualpix.blas.os.getloadavg", lambda: (9.0, 9.0, 9.0))  # busy
     colour = reconstruct_single_pixel([acquisition] * 2, SinglePixelSettings(solver="amp"))
     assert colour.image.shape == (64, 64, 2) and len(colour.stopped) == 2
+    # the same image at any load (BLAS on the idle cores changed AMP's output by up to 0.026)
     np.testing.assert_array_equal(colour.image[..., 1], amp.image)
 
 

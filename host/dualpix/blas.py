@@ -22,3 +22,9 @@ def idle_cores() -> int:
 def blas_on_idle_cores() -> threadpool_limits:
     """A context in which BLAS runs on the idle cores only."""
     return threadpool_limits(limits=idle_cores(), user_api="blas")
+
+
+def one_blas_thread() -> threadpool_limits:
+    """BLAS on one thread (until the returned limiter is left, if used as a context): for
+    processes that each take a core, and for results that must not depend on the load."""
+    return threadpool_limits(limits=1, user_api="blas")

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dualpix.blas import blas_on_idle_cores
+from dualpix.blas import blas_on_idle_cores, idle_cores, one_blas_thread
 from dualpix.errors import DualpixError
 from dualpix.noise import differential_noise
 from dualpix.operators import BASES, make_basis
@@ -201,16 +201,21 @@ def _solve_tv(channels: Channels, shape: tuple[int, int], settings: SinglePixelS
 
 
 def _solve_amp(channels: Channels, shape: tuple[int, int], settings: SinglePixelSettings):
-    found = [
-        denoising_amp(
-            channels.signs,
-            channels.differential[:, c],
-            shape,
-            float(channels.total[c]),
-            settings.max_iterations or AMP_ITERATIONS,
-        )
-        for c in range(channels.differential.shape[1])
-    ]
+    """Each channel in turn. BLAS on one thread: AMP amplifies the last bits that a threaded
+    sum order changes (measured 0.1 dB apart on aero), and the same scan must give the same
+    image at any load; the idle cores run the two denoiser calls of an iteration instead."""
+    with one_blas_thread():
+        found = [
+            denoising_amp(
+                channels.signs,
+                channels.differential[:, c],
+                shape,
+                float(channels.total[c]),
+                settings.max_iterations or AMP_ITERATIONS,
+                threads=idle_cores(),
+            )
+            for c in range(channels.differential.shape[1])
+        ]
     return _Solved(
         np.stack([f.image for f in found], axis=-1),
         [f.iterations for f in found],

@@ -15,6 +15,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from dualpix.arrays import array_module, to_host
+from dualpix.blas import one_blas_thread
 from dualpix.screening import solve_in_bases
 from dualpix.solvers.batched import Rule
 
@@ -114,25 +115,18 @@ def _here(problem: BlockProblem) -> Runner:
     def run(tasks: Iterable[Task]) -> Iterator[tuple[Any, BlockOutput]]:
         global _SHARED
         if not forked:
-            with _one_blas_thread():
+            with one_blas_thread():
                 yield from map(_solve, ((problem, *task) for task in tasks))
             return
         _SHARED = problem
         try:
             context = multiprocessing.get_context("fork")
-            with context.Pool(count, initializer=_one_blas_thread) as pool:
+            with context.Pool(count, initializer=one_blas_thread) as pool:
                 yield from pool.imap(_solve_shared, tasks)
         finally:
             _SHARED = None
 
     return run
-
-
-def _one_blas_thread() -> Any:
-    """BLAS limited to one thread (until the returned limiter is left, if used as a context)."""
-    from threadpoolctl import threadpool_limits
-
-    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _solve(

@@ -13,6 +13,7 @@ make the estimate jump with the denoiser's hard thresholds.
 """
 
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,11 +48,13 @@ def denoising_amp(
     max_iterations: int = 15,
     denoise: Denoiser = collaborative_filter,
     seed: int = 0,
+    threads: int = 1,
 ) -> AMPResult:
     """The image x (``image_shape``) with S x = ``measurements`` (k,) and Σx = ``total``.
 
     Returns the estimate whose pseudo-image was least noisy; stops once that noise level has
-    not fallen by 1 % in ``PATIENCE`` iterations (the noise floor or a fixed point).
+    not fallen by 1 % in ``PATIENCE`` iterations (the noise floor or a fixed point). With 2
+    ``threads`` the probed and unprobed denoiser calls run at once (the same result).
     """
     S = np.asarray(signs, dtype=np.float32)
     k, n = S.shape
@@ -65,24 +68,28 @@ def denoising_amp(
     stalled = 0
     stopped = "iterations"
     iterations = 0
-    while iterations < max_iterations:
-        iterations += 1
-        pseudo = x + scale * (S.T @ z)
-        sigma = float(np.linalg.norm(z) * scale)
-        image = (pseudo + mean).reshape(image_shape)
-        denoised = denoise(image, sigma).ravel()
-        stalled = 0 if sigma < best[0] * (1.0 - IMPROVEMENT) else stalled + 1
-        if sigma < best[0]:
-            best = (sigma, denoised)
-        if stalled >= PATIENCE:
-            stopped = "converged"
-            break
-        step = PROBE_STEP * float(np.abs(pseudo).max()) or 1.0
-        probe = rng.standard_normal(n).astype(np.float32)
-        moved = denoise(image + step * probe.reshape(image_shape), sigma).ravel()
-        divergence = float(probe @ (moved - denoised)) / step
-        x = denoised - mean
-        z = data - scale * (S @ x) + z * np.float32(divergence / k)
+    with ThreadPoolExecutor(max(1, min(threads, 2))) as pool:
+        while iterations < max_iterations:
+            iterations += 1
+            pseudo = x + scale * (S.T @ z)
+            sigma = float(np.linalg.norm(z) * scale)
+            image = (pseudo + mean).reshape(image_shape)
+            step = PROBE_STEP * float(np.abs(pseudo).max()) or 1.0
+            probe = rng.standard_normal(n).astype(np.float32)
+            calls = [
+                pool.submit(denoise, image, sigma),
+                pool.submit(denoise, image + step * probe.reshape(image_shape), sigma),
+            ]
+            denoised, moved = (call.result().ravel() for call in calls)
+            stalled = 0 if sigma < best[0] * (1.0 - IMPROVEMENT) else stalled + 1
+            if sigma < best[0]:
+                best = (sigma, denoised)
+            if stalled >= PATIENCE:
+                stopped = "converged"
+                break
+            divergence = float(probe @ (moved - denoised)) / step
+            x = denoised - mean
+            z = data - scale * (S @ x) + z * np.float32(divergence / k)
     sigma, denoised = best
     image = np.maximum(denoised, 0.0).reshape(image_shape).astype(np.float32)
     return AMPResult(image, iterations, sigma, stopped)
