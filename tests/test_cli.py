@@ -61,10 +61,12 @@ def test_options_of_other_solvers_are_refused_in_one_line(small_scan, tmp_path, 
     assert "tv and amp use pixels" in capsys.readouterr().err
 
 
-def test_demo_writes_pictures_and_reports_quality(tmp_path, capsys):
+@pytest.mark.parametrize("solver", ["tv", "amp"])
+def test_demo_writes_pictures_and_reports_quality(tmp_path, capsys, solver):
     command = ["demo", "--size", "32", "--ratio", "0.5", "--out-dir", str(tmp_path), "--json"]
-    assert main(command) == 0
+    assert main([*command, "--solver", solver]) == 0
     report = _json_tail(capsys)
+    assert report["solver"] == solver
     assert report["patterns"] == 512 and report["psnr_db"] > 15
     for name in ("demo-truth.png", "demo-reconstruction.png", "demo-scan.h5"):
         assert (tmp_path / name).is_file()
@@ -79,6 +81,7 @@ SCAN = "scan single-pixel --size 8 --ratio 0.5 --out {tmp}/s.h5 --sensor"
         ("reconstruct absent.h5 --out x.png", "absent.h5: no such file"),
         ("reconstruct {scan} --out x.bmp", "unknown image type"),
         ("reconstruct {scan} --out x.png --solver cosamp", "unknown solver"),
+        ("demo --solver lasso --size 8", "unknown solver 'lasso'"),
         ("reconstruct {scan} --out x.png --basis dct", "unknown basis"),
         ("reconstruct {scan} --out x.png --solver omp --group-cap 3", "--group-cap applies"),
         ("reconstruct {notes} --out x.png", "not an HDF5 file"),

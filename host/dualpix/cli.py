@@ -49,6 +49,9 @@ def _build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--ratio", type=float, default=0.4, help="patterns / pixels")
     demo.add_argument("--seed", type=int, default=1)
     demo.add_argument("--noise", choices=("off", "realistic"), default="off")
+    demo.add_argument(
+        "--solver", default="tv", help="tv (default), amp (best, slower), fista, romp, omp"
+    )
     demo.add_argument("--out-dir", type=Path, default=Path("."))
     demo.add_argument("--json", action="store_true", help="one JSON object as the last line")
 
@@ -203,7 +206,9 @@ def main(argv: list[str] | None = None) -> int:
 def _demo(args) -> dict:
     from dualpix.demo import run_demo
 
-    return run_demo(args.scene, args.size, args.ratio, args.seed, args.noise, args.out_dir)
+    return run_demo(
+        args.scene, args.size, args.ratio, args.seed, args.noise, args.out_dir, args.solver
+    )
 
 
 def _scan(args) -> dict:

@@ -16,18 +16,26 @@ def psnr(estimate: np.ndarray, truth: np.ndarray, peak: float = 1.0) -> float:
 
 
 def run_demo(
-    scene: str, size: tuple[int, int], ratio: float, seed: int, noise: str, out_dir: Path
+    scene: str,
+    size: tuple[int, int],
+    ratio: float,
+    seed: int,
+    noise: str,
+    out_dir: Path,
+    solver: str = "tv",
 ) -> dict:
-    """Scan ``scene`` through the offscreen projector, reconstruct, write PNGs, report PSNR."""
+    """Scan ``scene`` through the offscreen projector, reconstruct with ``solver``, write PNGs,
+    report PSNR."""
     import h5py
 
     from dualpix.images import save_image
-    from dualpix.reconstruct import reconstruct_single_pixel
+    from dualpix.reconstruct import SinglePixelSettings, reconstruct_single_pixel
     from dualpix.scan import ScanPlan, scan_single_pixel
     from dualpix.store import read_acquisition
 
     if not out_dir.is_dir():
         raise DualpixError(f"--out-dir {out_dir}: no such directory")
+    settings = SinglePixelSettings(solver)
     plan = ScanPlan.from_ratio(size, ratio, seed)
     scan_path = out_dir / "demo-scan.h5"
     url = f"sim://?scene={scene}&noise={noise}&seed={seed}"
@@ -36,7 +44,7 @@ def run_demo(
         plan, url, "offscreen", scan_path, progress=sys.stderr.isatty(), overwrite=True
     )
     started = time.perf_counter()
-    result = reconstruct_single_pixel(read_acquisition(scan_path))
+    result = reconstruct_single_pixel(read_acquisition(scan_path), settings)
     seconds = time.perf_counter() - started
     with h5py.File(scan_path, "r") as handle:
         truth = handle["ground_truth/image"][()]
@@ -45,10 +53,11 @@ def run_demo(
     save_image(out_dir / "demo-reconstruction.png", result.image, (0.0, 1.0))
     print(
         f"scan {summary.seconds:.1f} s, reconstruction {seconds:.2f} s "
-        f"(total variation, {result.patterns_used} patterns): "
+        f"({solver}, {result.patterns_used} patterns): "
         f"PSNR {quality:.2f} dB -> {out_dir / 'demo-reconstruction.png'}"
     )
     return {
+        "solver": solver,
         "patterns": result.patterns_used,
         "psnr_db": round(quality, 3),
         "scan_seconds": round(summary.seconds, 3),
