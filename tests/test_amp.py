@@ -26,6 +26,15 @@ def test_collaborative_filter_removes_most_of_the_noise(sigma):
     assert psnr(collaborative_filter(noisy, sigma), truth) > psnr(noisy, truth) + 4.0
 
 
+def test_collaborative_filter_treats_rows_and_columns_alike_on_rectangles():
+    truth = np.hstack([texture(48), texture(48)[:, ::-1]])[:40]  # 40 x 96
+    noisy = truth + np.random.default_rng(2).normal(0.0, 0.1, truth.shape)
+    filtered = collaborative_filter(noisy, 0.1)
+    assert filtered.shape == truth.shape
+    assert psnr(filtered, truth) > psnr(noisy, truth) + 4.0
+    np.testing.assert_allclose(collaborative_filter(noisy.T, 0.1), filtered.T, atol=1e-5)
+
+
 def test_collaborative_filter_scales_with_the_image_and_leaves_clean_images_alone():
     truth = texture(32)
     noisy = (truth + np.random.default_rng(1).normal(0.0, 0.1, truth.shape)).astype(np.float32)
