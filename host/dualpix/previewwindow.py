@@ -8,17 +8,9 @@ import numpy as np
 
 from dualpix.errors import DualpixError
 from dualpix.images import display_bytes
+from dualpix.projector import TexturedQuad
 from dualpix.window import create_gl_window, glfw_module, monitor_label, release_gl_window
 
-_VERTEX = """
-#version 330
-in vec2 corner;
-out vec2 uv;
-void main() {
-    uv = vec2(corner.x, 1.0 - corner.y);  // texture row 0 is the top of the image
-    gl_Position = vec4(corner * 2.0 - 1.0, 0.0, 1.0);
-}
-"""
 _FRAGMENT = """
 #version 330
 uniform sampler2D image;
@@ -73,10 +65,7 @@ class PreviewWindow:
         self.size = (h * scale, w * scale)
         self._texture = self._ctx.texture((w, h), 1, dtype="f1")
         self._texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        program = self._ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
-        corners = self._ctx.buffer(np.array([0, 0, 1, 0, 0, 1, 1, 1], dtype="f4").tobytes())
-        self._quad = self._ctx.vertex_array(program, [(corners, "2f", "corner")])
-        self._strip = moderngl.TRIANGLE_STRIP
+        self._quad = TexturedQuad(self._ctx, _FRAGMENT)
 
     def show(self, image: np.ndarray, title: str) -> None:
         """Draw ``image`` (grey, the grid's shape) as the PNG would show it."""
@@ -85,7 +74,7 @@ class PreviewWindow:
         screen = self._ctx.screen
         screen.use()
         screen.viewport = (0, 0, self.size[1], self.size[0])
-        self._quad.render(self._strip)
+        self._quad.render()
         self._glfw.set_window_title(self._window, title)
         self._glfw.swap_buffers(self._window)
 

@@ -23,7 +23,7 @@ _VERTEX = """
 in vec2 corner;
 out vec2 uv;
 void main() {
-    uv = vec2(corner.x, 1.0 - corner.y);  // texture row 0 is the top of the region
+    uv = vec2(corner.x, %s);
     gl_Position = vec4(corner * 2.0 - 1.0, 0.0, 1.0);
 }
 """
@@ -47,6 +47,21 @@ CHANNELS = {
     "g": (0.0, 1.0, 0.0),
     "b": (0.0, 0.0, 1.0),
 }
+
+
+class TexturedQuad:
+    """A fragment shader drawn over the whole viewport, uv (0, 0) at the top left (a texture
+    written row 0 first) or, with ``rows_up``, at the bottom left (a framebuffer read back)."""
+
+    def __init__(self, ctx, fragment_shader: str, rows_up: bool = False):
+        row = "corner.y" if rows_up else "1.0 - corner.y"
+        self.program = ctx.program(vertex_shader=_VERTEX % row, fragment_shader=fragment_shader)
+        self._corners = ctx.buffer(np.array([0, 0, 1, 0, 0, 1, 1, 1], dtype="f4").tobytes())
+        self._array = ctx.vertex_array(self.program, [(self._corners, "2f", "corner")])
+        self._strip = ctx.TRIANGLE_STRIP
+
+    def render(self) -> None:
+        self._array.render(self._strip)
 
 
 @dataclass(frozen=True)
@@ -125,13 +140,10 @@ class Projector:
         self._ctx = ctx
         self._moderngl = moderngl
         self._fbo = None
-        program = ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
-        program["black"].value = settings.black
-        program["white"].value = settings.white
-        program["inverse_gamma"].value = 1.0 / settings.gamma
-        corners = np.array([0, 0, 1, 0, 0, 1, 1, 1], dtype="f4")
-        self._corners = ctx.buffer(corners.tobytes())
-        self._quad = ctx.vertex_array(program, [(self._corners, "2f", "corner")])
+        self._quad = TexturedQuad(ctx, _FRAGMENT)
+        self._quad.program["black"].value = settings.black
+        self._quad.program["white"].value = settings.white
+        self._quad.program["inverse_gamma"].value = 1.0 / settings.gamma
         self._texture = None
         self.placement: Placement | None = None
         self.frames_shown = 0
@@ -186,7 +198,7 @@ class Projector:
         self._clear()
         x, y, width, height = self.placement.region
         self._fbo.viewport = (x, self.frame_shape[0] - y - height, width, height)
-        self._quad.render(self._moderngl.TRIANGLE_STRIP)
+        self._quad.render()
         self._shown()
 
     def blank(self) -> None:

@@ -28,6 +28,7 @@ from dualpix.errors import DualpixError
 from dualpix.noise import differential_noise
 from dualpix.operators import BASES, make_basis
 from dualpix.solvers import omp, romp
+from dualpix.solvers.amp import MAX_ITERATIONS as AMP_MAX_ITERATIONS
 from dualpix.solvers.amp import denoising_amp
 from dualpix.solvers.collaborative import MIN_SIDE
 from dualpix.solvers.fista import fista
@@ -41,9 +42,6 @@ DEFAULT_BASIS = "db8"
 TV_NOISE_SHARE = 0.8
 """TV fits to this share of the noise's norm: the best of 0.5-1.5 on shot-noisy 64x64 camera
 scans at 10 and 40 % (1.0 over-smooths by 1.1-1.6 dB)"""
-
-AMP_ITERATIONS = 15
-"""amp stops earlier at its noise floor: 9-11 iterations on ascent and aero at 10 %"""
 
 
 @dataclass(frozen=True)
@@ -211,7 +209,7 @@ def _solve_amp(channels: Channels, shape: tuple[int, int], settings: SinglePixel
                 channels.differential[:, c],
                 shape,
                 float(channels.total[c]),
-                settings.max_iterations or AMP_ITERATIONS,
+                settings.max_iterations or AMP_MAX_ITERATIONS,
                 threads=idle_cores(),
             )
             for c in range(channels.differential.shape[1])

@@ -14,17 +14,8 @@ import numpy as np
 
 from dualpix.errors import DualpixError
 from dualpix.frametiming import FrameTimer, SimulatedVsync
-from dualpix.projector import CHANNELS, Projector, ProjectorSettings
+from dualpix.projector import CHANNELS, Projector, ProjectorSettings, TexturedQuad
 
-_BLIT_VERTEX = """
-#version 330
-in vec2 corner;
-out vec2 uv;
-void main() {
-    uv = corner;
-    gl_Position = vec4(corner * 2.0 - 1.0, 0.0, 1.0);
-}
-"""
 _BLIT_FRAGMENT = """
 #version 330
 uniform sampler2D frame;
@@ -131,9 +122,8 @@ class WindowProjector(Projector):
         self.monitor = monitor_label(glfw, chosen)
         self.timer = FrameTimer(settings.clock or mode.refresh_rate)
         self._vsync = SimulatedVsync(settings.clock) if settings.clock else None
-        program = ctx.program(vertex_shader=_BLIT_VERTEX, fragment_shader=_BLIT_FRAGMENT)
-        program["channel"].value = CHANNELS[settings.channel]
-        self._blit = ctx.vertex_array(program, [(self._corners, "2f", "corner")])
+        self._blit = TexturedQuad(ctx, _BLIT_FRAGMENT, rows_up=True)
+        self._blit.program["channel"].value = CHANNELS[settings.channel]
 
     def _open(self, monitor, width: int, height: int, simulated_clock: bool):
         glfw = self._glfw
@@ -170,7 +160,7 @@ class WindowProjector(Projector):
         screen.use()
         screen.viewport = (0, 0, self.frame_shape[1], self.frame_shape[0])
         self._fbo.color_attachments[0].use(0)
-        self._blit.render(self._moderngl.TRIANGLE_STRIP)
+        self._blit.render()
         self._glfw.swap_buffers(self._window)
         shown = self._vsync.wait() if self._vsync is not None else time.perf_counter()
         self._glfw.poll_events()

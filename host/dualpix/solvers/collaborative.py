@@ -35,15 +35,16 @@ def collaborative_filter(image: np.ndarray, sigma: float) -> np.ndarray:
         raise ValueError(f"collaborative filtering needs images of at least {MIN_SIDE} pixels")
     if sigma <= 0:
         return noisy.copy()
+    noisy_patches = _patches(noisy)
     corners = _match(noisy, GROUP_HARD)
-    groups = _transform(_groups(noisy, corners))
+    groups = _transform(noisy_patches[corners])
     keep = np.abs(groups) > HARD_THRESHOLD * sigma
     weights = 1.0 / np.maximum(keep.sum(axis=(1, 2)), 1)
     basic = _aggregate(_transform(groups * keep, inverse=True), weights, corners, noisy.shape)
     corners = _match(basic, GROUP_WIENER)
-    oracle = _transform(_groups(basic, corners))
+    oracle = _transform(_patches(basic)[corners])
     shrink = oracle**2 / (oracle**2 + np.float32(sigma) ** 2)
-    estimates = _transform(shrink * _transform(_groups(noisy, corners)), inverse=True)
+    estimates = _transform(shrink * _transform(noisy_patches[corners]), inverse=True)
     weights = 1.0 / np.maximum(sigma**2 * (shrink**2).sum(axis=(1, 2)), 1e-30)
     return _aggregate(estimates, weights, corners, noisy.shape)
 
@@ -101,10 +102,9 @@ def _patch_sums(values: np.ndarray, axis: int) -> np.ndarray:
     return values
 
 
-def _groups(image: np.ndarray, corners: np.ndarray) -> np.ndarray:
-    """(references, group, PATCH²) patches at the flat corner indices."""
-    patches = sliding_window_view(image, (PATCH, PATCH))
-    return patches.reshape(-1, PATCH * PATCH)[corners]
+def _patches(image: np.ndarray) -> np.ndarray:
+    """Every PATCH x PATCH patch as a row, by flat corner index (a group is rows[corners])."""
+    return sliding_window_view(image, (PATCH, PATCH)).reshape(-1, PATCH * PATCH)
 
 
 def _dct_matrix(size: int) -> np.ndarray:
@@ -113,6 +113,7 @@ def _dct_matrix(size: int) -> np.ndarray:
 
 _PATCH_DCT = np.kron(_dct_matrix(PATCH), _dct_matrix(PATCH))
 _GROUP_DCT = {size: _dct_matrix(size) for size in (GROUP_HARD, GROUP_WIENER)}
+_WINDOW = np.outer(np.kaiser(PATCH, KAISER_BETA), np.kaiser(PATCH, KAISER_BETA)).ravel()
 
 
 def _transform(groups: np.ndarray, inverse: bool = False) -> np.ndarray:
@@ -132,8 +133,7 @@ def _aggregate(
     offset = np.arange(PATCH)
     within = (offset[:, None] * w + offset).ravel()  # a patch's pixels from its corner
     pixels = (corner_y * w + corner_x)[..., None] + within
-    window = np.outer(np.kaiser(PATCH, KAISER_BETA), np.kaiser(PATCH, KAISER_BETA)).ravel()
-    weight = np.broadcast_to(weights[:, None, None] * window, estimates.shape).ravel()
+    weight = np.broadcast_to(weights[:, None, None] * _WINDOW, estimates.shape).ravel()
     numerator = np.bincount(pixels.ravel(), weight * estimates.ravel(), h * w)
     denominator = np.bincount(pixels.ravel(), weight, h * w)
     return (numerator / np.maximum(denominator, 1e-30)).reshape(shape).astype(np.float32)
