@@ -16,6 +16,14 @@ from dualpix.reconstruction.transport.light_transport import load_transports
 CAMERA = "camera://sim?scene=card&camera=40x40&interreflection=0"
 
 
+def _dense(transport) -> np.ndarray:
+    """T as a dense matrix: its sparse rows plus its global part G W, if it has one."""
+    dense = transport.matrix.toarray().astype(np.float64)
+    if transport.global_functions is not None:
+        dense += transport.global_weights.astype(np.float64) @ transport.global_functions
+    return dense
+
+
 def _json(capsys) -> dict:
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
 
@@ -85,7 +93,7 @@ def test_relight_is_t_l_and_dual_relighting_is_t_transpose_c(reconstructed):
         )
         == 0
     )
-    expected = loaded.matrix @ (pattern.ravel() / 255.0)
+    expected = _dense(loaded) @ (pattern.ravel() / 255.0)
     np.testing.assert_allclose(np.load(out).ravel(), expected, rtol=1e-5, atol=1e-6)
     camera_light = (rng.random((40, 40)) * 255).astype(np.uint8)
     Image.fromarray(camera_light).save(folder / "light.png")
@@ -109,7 +117,7 @@ def test_relight_is_t_l_and_dual_relighting_is_t_transpose_c(reconstructed):
         == 0
     )
     np.testing.assert_array_equal(np.load(relit_dual), np.load(dual_lit))
-    expected = loaded.matrix.T @ (camera_light.ravel() / 255.0)
+    expected = _dense(loaded).T @ (camera_light.ravel() / 255.0)
     np.testing.assert_allclose(np.load(dual_lit).ravel(), expected, rtol=1e-5, atol=1e-6)
 
 
@@ -168,23 +176,31 @@ def test_integrated_camera_is_a_single_pixel_sensor_whose_image_is_the_dual(tmp_
 
 
 def test_auto_basis_writes_a_mixed_transport_that_every_command_reads(tmp_path, capsys):
-    """Interreflection on: some pixels keep space, others take DB8, and the relit held-out
-    photographs are closer than with either basis alone (measured 9.0 % against 10.6 % in
-    space and 28.5 % in DB8); dual and relight read the mixed file."""
+    """Interreflection on, sparse rows only: some pixels keep space, others take DB8, and the
+    relit held-out photographs are closer than with either basis alone (measured 9.0 % against
+    10.6 % in space and 28.5 % in DB8); the default global part does far better than all three
+    (0.4 %); dual and relight read the mixed file."""
     scan = tmp_path / "ir.h5"
     camera = "camera://sim?scene=card&camera=24x24"
     argv = ["scan", "transport", "--camera", camera, "--size", "32", "--patterns", "300"]
     assert main([*argv, "--validation", "6", "--out", str(scan), "--quiet"]) == 0
     errors = {}
-    for basis in ("identity", "db8", "auto"):
+    for basis in ("identity", "db8", "auto", "global"):
         transport = tmp_path / f"T-{basis}.npz"
-        command = ["reconstruct", str(scan), "--out", str(transport), "--basis", basis, "--json"]
+        command = ["reconstruct", str(scan), "--out", str(transport), "--json"]
+        if basis != "global":
+            command += ["--basis", basis, "--no-global-light"]
         assert main(command) == 0
-        pixels = _json(capsys)["pixels_per_basis"]
+        if basis != "global":
+            pixels = _json(capsys)["pixels_per_basis"]
+        else:
+            capsys.readouterr()
         assert main(["validate", str(transport), str(scan), "--json"]) == 0
         errors[basis] = _json(capsys)["relative_error"]
     assert pixels["identity"] > 0 and pixels["db8"] > 0
     assert errors["auto"] < 0.95 * min(errors["identity"], errors["db8"])
+    assert errors["global"] < 0.2 * errors["auto"]
+    transport = tmp_path / "T-auto.npz"
     (loaded,) = load_transports(transport)
     assert loaded.basis == "mixed" and loaded.pixels_per_basis() == pixels
     assert main(["dual", str(transport), "--out", str(tmp_path / "dual.npy")]) == 0

@@ -205,6 +205,19 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     rec.add_argument("--pool", type=int, help="transport: screening pool per pixel")
     rec.add_argument(
+        "--global-light",
+        action=argparse.BooleanOptionalAction,
+        help="transport: model light that reaches a pixel from many cells (interreflection, "
+        "subsurface scattering) as smooth tents beside the sparse cells (default: on; "
+        "--no-global-light: sparse rows only, the paper's Eq. 8)",
+    )
+    rec.add_argument(
+        "--global-nodes",
+        type=int,
+        help="transport: tent nodes per side of the pattern grid (default: up to 9, fewer for "
+        "scans of fewer than 405 patterns)",
+    )
+    rec.add_argument(
         "--workers", type=int, help="transport: solve on a local dask cluster of N processes"
     )
     rec.add_argument(
@@ -560,9 +573,11 @@ def _reconstruct_image(args, acquisitions) -> dict:
                 f"--out {out}: unknown image type; use one of {', '.join(IMAGE_SUFFIXES)}"
             )
     _tiff16_has_a_tiff(args)
-    if any(getattr(args, name) is not None for name in ("pool", "workers", "scheduler", "device")):
+    transport_only = ("pool", "workers", "scheduler", "device", "global_light", "global_nodes")
+    if any(getattr(args, name) is not None for name in transport_only):
         raise DualpixError(
-            "--pool, --workers, --scheduler and --device apply to transport scans only"
+            "--pool, --workers, --scheduler, --device, --global-light and --global-nodes apply "
+            "to transport scans only"
         )
     settings = SinglePixelSettings(
         solver=args.solver or "tv",
@@ -661,7 +676,17 @@ def _reconstruct_transport(args, acquisition) -> dict:
         raise DualpixError("a transport scan reconstructs to one --out FILE.npz")
     if args.level is not None or args.tol is not None:
         raise DualpixError("--level and --tol apply to single-pixel scans only")
-    flags = ("solver", "basis", "sparsity", "group_cap", "max_iterations", "pool", "workers")
+    flags = (
+        "solver",
+        "basis",
+        "sparsity",
+        "group_cap",
+        "max_iterations",
+        "pool",
+        "workers",
+        "global_light",
+        "global_nodes",
+    )
     setting_of = {flag: flag for flag in (*flags, "scheduler")} | {"device": "array_device"}
     given = {
         setting: getattr(args, flag)

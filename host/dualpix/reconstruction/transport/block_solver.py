@@ -45,7 +45,9 @@ GROW_CORE = 0.1
 """atoms at least this share of the largest coefficient seed the growth"""
 BATCH = 64
 """pixels pursued together: bounds the gathered pool atoms to BATCH x pool x k floats"""
-_TOLERANCE = STOP_REASONS.index("tolerance")
+RESIDUAL_FLOOR = 1e-6
+"""relative residual at which a noise-free pixel counts as fitted (float32 data)"""
+TOLERANCE = STOP_REASONS.index("tolerance")
 _BUDGET = STOP_REASONS.index("budget")
 
 
@@ -93,14 +95,14 @@ def solve_in_bases(
     rows = _held_back_rows(y.shape[1], held_back) or y.shape[1]
     score = _relight_score(best, totals[0], flood, rows, xp)
     for index in range(1, len(atoms)):
-        todo = xp.flatnonzero(best.stopped != _TOLERANCE)
+        todo = xp.flatnonzero(best.stopped != TOLERANCE)
         if len(todo) == 0:
             break
         trial = solve_block(atoms[index], y[todo], tol[todo], layout, rule, pool, held_back, xp)
         trial_score = _relight_score(trial, totals[index], flood[todo], rows, xp)
         improved = xp.flatnonzero(trial_score < score[todo])
         where = todo[improved]
-        best = _replace(best, _select(trial, improved), where, xp)
+        best = replace_rows(best, select_rows(trial, improved), where, xp)
         score[where] = trial_score[improved]
         basis[where] = index
     return best, basis
@@ -148,7 +150,7 @@ def solve_block(
     scale = row_norms(y[:, fit:] if fit is not None else y, xp)
     todo = xp.flatnonzero(best.error < ROUND_LIMIT * scale)
     for _ in range(RESCREENS):
-        todo = todo[(best.stopped[todo] != _TOLERANCE) & (best.stopped[todo] != _BUDGET)]
+        todo = todo[(best.stopped[todo] != TOLERANCE) & (best.stopped[todo] != _BUDGET)]
         if len(todo) == 0:
             break
         correlations = xp.abs(xp.matmul(best.residual[todo], atoms.T))
@@ -225,10 +227,10 @@ def _better(
     """``trial`` for the pixels ``todo`` where it does better than ``best``, and those pixels."""
     improved = trial.error < best.error[todo]
     where = todo[improved]
-    return _replace(best, _select(trial, xp.flatnonzero(improved)), where, xp), where
+    return replace_rows(best, select_rows(trial, xp.flatnonzero(improved)), where, xp), where
 
 
-def _replace(best: BlockSolution, new: BlockSolution, where: Any, xp: Any) -> BlockSolution:
+def replace_rows(best: BlockSolution, new: BlockSolution, where: Any, xp: Any) -> BlockSolution:
     width = max(best.cells.shape[1], new.cells.shape[1])
     out = _widen(best, width, xp)
     new = _widen(new, width, xp)
@@ -237,7 +239,7 @@ def _replace(best: BlockSolution, new: BlockSolution, where: Any, xp: Any) -> Bl
     return out
 
 
-def _select(solution: BlockSolution, rows: Any) -> BlockSolution:
+def select_rows(solution: BlockSolution, rows: Any) -> BlockSolution:
     return BlockSolution(*(value[rows] for value in vars(solution).values()))
 
 

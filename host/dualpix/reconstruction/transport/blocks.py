@@ -15,11 +15,13 @@ import numpy as np
 from dualpix.reconstruction.backend import array_module, to_host
 from dualpix.reconstruction.solvers.batched import Rule
 from dualpix.reconstruction.transport.block_solver import solve_in_bases
+from dualpix.reconstruction.transport.global_light import fit_global
 
 
 class BlockOutput(NamedTuple):
     """Per pixel of a block (numpy): nonzero cells and values (first ``size[b]``), how it ended,
-    its held-back rows' prediction error and the index of the basis it is in."""
+    its held-back rows' prediction error, the index of the basis it is in and its weights of the
+    global part's tents (B, m; m = 0 without a global part)."""
 
     cells: np.ndarray
     values: np.ndarray
@@ -28,18 +30,21 @@ class BlockOutput(NamedTuple):
     stopped: np.ndarray
     error: np.ndarray
     basis: np.ndarray
+    weights: np.ndarray
 
 
-Task = tuple[Any, np.ndarray, np.ndarray, np.ndarray | None]
-"""a block to solve: its key, its measurements y (B, k) float32, tolerances (B,) and flood-lit
-values (B,) (None with one basis)"""
+Task = tuple[Any, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]
+"""a block to solve: its key, its measurements y (B, k) float32, tolerances (B,), flood-lit
+values (B,) (None where neither a second basis nor the global part needs them) and noise
+levels σ (B,)"""
 Runner = Callable[[Iterable[Task]], Iterator[tuple[Any, BlockOutput]]]
 
 
 @dataclass
 class BlockProblem:
     """What every block shares: Aᵀ (n x k float32) and Ψ 1 (n,) in each candidate basis, their
-    2-D layout (the pattern grid) and the solver settings."""
+    2-D layout (the pattern grid), the solver settings and, for a global part, what the
+    patterns see of its tents (``GlobalModel.seen``; None: sparse rows only)."""
 
     atoms: tuple[np.ndarray, ...]
     totals: tuple[np.ndarray, ...]
@@ -48,30 +53,39 @@ class BlockProblem:
     pool: int
     held_back: float
     array_device: str = "cpu"
+    seen: np.ndarray | None = None
     _on_device: Any = field(default=None, init=False, repr=False, compare=False)
 
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_on_device": None}  # a GPU copy stays where it was made
 
-    def solve(self, y: np.ndarray, tol: np.ndarray, flood: np.ndarray | None) -> BlockOutput:
+    def solve(
+        self, y: np.ndarray, tol: np.ndarray, flood: np.ndarray | None, noise: np.ndarray
+    ) -> BlockOutput:
         xp = array_module(self.array_device)
         if self._on_device is None:
             self._on_device = (
                 [xp.asarray(atoms) for atoms in self.atoms],
                 [xp.asarray(totals) for totals in self.totals],
+                None if self.seen is None else xp.asarray(self.seen),
             )
-        atoms, totals = self._on_device
-        solution, basis = solve_in_bases(
-            atoms,
-            totals,
-            xp.asarray(y),
-            xp.asarray(tol),
-            None if flood is None else xp.asarray(flood),
-            self.layout,
-            self.rule,
-            self.pool,
-            self.held_back,
-            xp,
-        )
+        atoms, totals, seen = self._on_device
+
+        def pursue(y: Any, tol: Any, flood: Any) -> tuple[Any, Any]:
+            return solve_in_bases(
+                atoms, totals, y, tol, flood, self.layout, self.rule, self.pool, self.held_back, xp
+            )
+
+        y, tol = xp.asarray(y), xp.asarray(tol)
+        flood = None if flood is None else xp.asarray(flood)
+        solution, basis = pursue(y, tol, flood)
+        if seen is None or flood is None:  # no flood-lit values: sparse rows only
+            weights = xp.zeros((len(y), 0), dtype=xp.float32)
+        else:
+            solution, basis, weights = fit_global(
+                solution, basis, y, tol, flood, xp.asarray(noise), pursue, atoms, totals, seen, xp
+            )
         fields = ("cells", "values", "size", "iterations", "stopped", "error")
-        return BlockOutput(*(to_host(getattr(solution, name)) for name in fields), to_host(basis))
+        return BlockOutput(
+            *(to_host(getattr(solution, name)) for name in fields), to_host(basis), to_host(weights)
+        )

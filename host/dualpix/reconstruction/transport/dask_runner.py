@@ -107,8 +107,8 @@ def _run(client: Any, shared: Any, tasks: Iterable[Task]) -> Iterator[tuple[Any,
         submit()
 
 
-def _solve(problem: BlockProblem, y, tol, flood) -> BlockOutput:
+def _solve(problem: BlockProblem, *block) -> BlockOutput:
     """One block on one BLAS thread, as this machine's processes solve it: products split
     over threads sum in another order and change the low bits."""
     with _ONE_BLAS_THREAD, one_blas_thread():
-        return problem.solve(y, tol, flood)
+        return problem.solve(*block)

@@ -5,6 +5,10 @@ itself) or in a wavelet basis Ψ (rows of X with T = X Ψ, the paper's Eq. 9), s
 is T l = X (Ψ l) and the dual image is Tᵀ c = Ψᵀ (Xᵀ c): never a dense r x n matrix. A mixed
 transport has each row in a basis of its own pixel's choosing: T = Σ_b C_b Ψ_b, C_b holding the
 rows of the pixels in basis b, so T l = Σ_b C_b (Ψ_b l) and Tᵀ c = Σ_b Ψ_bᵀ (C_bᵀ c).
+
+A transport with a global part (``reconstruction.transport.global_light``) adds G W: the
+weights G (r x m) of m smooth tents W (m x n), both small and dense, so T l gains G (W l) and
+Tᵀ c gains Wᵀ (Gᵀ c).
 """
 
 import math
@@ -43,6 +47,10 @@ class LightTransport:
     """mixed only: the bases rows are in, each with its wavelet levels (None for identity)"""
     row_basis: np.ndarray | None = None
     """mixed only: per camera pixel, the index into ``bases`` of its row's basis"""
+    global_functions: np.ndarray | None = None
+    """W (m, n): the global part's smooth functions over the pattern grid, or None"""
+    global_weights: np.ndarray | None = None
+    """G (r, m): each camera pixel's weights of ``global_functions``; T = C Ψ + G W"""
 
     def __post_init__(self) -> None:
         rows = self.camera_shape[0] * self.camera_shape[1]
@@ -60,6 +68,9 @@ class LightTransport:
                 f"row_basis must give each of the {rows} camera pixels one of the "
                 f"{len(self.bases)} bases (an index from 0)"
             )
+        problem = _global_problem(self.global_functions, self.global_weights, rows, cells)
+        if problem:
+            raise DualpixError(problem)
 
     @cached_property
     def _parts(self) -> list[tuple[slice | np.ndarray, scipy.sparse.csr_matrix, Basis]]:
@@ -94,6 +105,9 @@ class LightTransport:
         image = np.zeros(self.matrix.shape[0])
         for rows, coefficients, basis in self._parts:
             image[rows] = coefficients @ basis.forward(cells)
+        if self.global_functions is not None:
+            with np.errstate(over="ignore", invalid="ignore"):  # overflow is refused below
+                image += self.global_weights @ (self.global_functions @ cells)
         return _finite(image, "relit image").reshape(self.camera_shape)
 
     def dual(self, camera_light: np.ndarray | None = None) -> np.ndarray:
@@ -108,6 +122,9 @@ class LightTransport:
         cells = np.zeros(self.matrix.shape[1])
         for rows, coefficients, basis in self._parts:
             cells += basis.adjoint(coefficients.T @ light[rows])
+        if self.global_functions is not None:
+            with np.errstate(over="ignore", invalid="ignore"):  # overflow is refused below
+                cells += self.global_functions.T @ (self.global_weights.T @ light)
         return _finite(cells, "dual image").reshape(self.projector_shape)
 
     def _cells(self, pattern: np.ndarray) -> np.ndarray:
@@ -129,6 +146,9 @@ class LightTransport:
             }
         else:
             extras = {"level": np.int64(self.level if self.level is not None else 0)}
+        if self.global_functions is not None:
+            extras["global_functions"] = np.asarray(self.global_functions, dtype=np.float32)
+            extras["global_weights"] = np.asarray(self.global_weights, dtype=np.float32)
         # an open file, so that numpy writes under this name (it appends .npz to a name without)
         with open(path, "wb") as handle:
             np.savez_compressed(
@@ -167,6 +187,8 @@ _ARRAYS = {
     "bases": ("SU", 1),
     "levels": ("iu", 1),
     "row_basis": ("iu", 1),
+    "global_functions": ("f", 2),
+    "global_weights": ("f", 2),
 }
 _REQUIRED = ("format", "shape", "data", "indices", "indptr", "camera_shape", "projector_shape")
 _KIND_NAMES = {"SU": "text", "iu": "integers", "f": "floating-point numbers"}
@@ -175,6 +197,8 @@ MAX_SIDE = 2**20
 MAX_LEVEL = 30
 MAX_BASES = 256
 """``row_basis`` is stored as uint8"""
+MAX_GLOBAL_FUNCTIONS = 4096
+"""the most functions a global part may have (dualpix writes at most 81)"""
 
 
 class _Refused(Exception):
@@ -236,7 +260,7 @@ def _read_transport(path: Path) -> LightTransport:
             )
         basis, level, bases = _bases(small, headers)
         nonzeros = headers["data"][0][0]
-        _check_lengths(headers, rows, nonzeros, basis == MIXED, len(bases))
+        _check_lengths(headers, rows, cells, nonzeros, basis == MIXED, len(bases))
         needed = _memory(headers, rows, cells, projector, basis, bases)
         if needed > memory_budget():
             raise _TooLarge(
@@ -249,13 +273,22 @@ def _read_transport(path: Path) -> LightTransport:
         indices = archive.read_array("indices")
         indptr = archive.read_array("indptr")
         row_basis = archive.read_array("row_basis") if basis == MIXED else None
+        functions, weights = (
+            archive.read_array(key) if key in headers else None
+            for key in ("global_functions", "global_weights")
+        )
+    problem = _global_problem(functions, weights, rows, cells)
+    if problem:
+        raise _Refused(problem)
     matrix = _csr(data, indices, indptr, rows, cells)
     if row_basis is not None:
         if row_basis.size and int(row_basis.max()) >= len(bases):
             raise _Refused(_row_basis_problem(rows, len(bases)))
         row_basis = row_basis.astype(np.uint8)
     try:
-        return LightTransport(matrix, camera, projector, basis, level, bases, row_basis)
+        return LightTransport(
+            matrix, camera, projector, basis, level, bases, row_basis, functions, weights
+        )
     except DualpixError as error:  # checked above already; kept so a new rule stays one line
         raise _Refused(str(error)) from None
 
@@ -414,7 +447,9 @@ def _row_basis_problem(rows: int, count: int) -> str:
     )
 
 
-def _check_lengths(headers: dict, rows: int, nonzeros: int, mixed: bool, count: int) -> None:
+def _check_lengths(
+    headers: dict, rows: int, cells: int, nonzeros: int, mixed: bool, count: int
+) -> None:
     """The arrays' lengths against the shapes, from their headers: before any is read."""
     if headers["indices"][0] != (nonzeros,):
         raise _Refused(f"it has {nonzeros} values but {headers['indices'][0][0]} column indices")
@@ -425,6 +460,45 @@ def _check_lengths(headers: dict, rows: int, nonzeros: int, mixed: bool, count: 
         )
     if mixed and headers["row_basis"][0] != (rows,):
         raise _Refused(_row_basis_problem(rows, count))
+    present = [key for key in ("global_functions", "global_weights") if key in headers]
+    if len(present) == 1:
+        raise _Refused(f"it has {present[0]!r} but not its partner; a global part needs both")
+    if present:
+        functions, weights = headers["global_functions"][0], headers["global_weights"][0]
+        shapes = _global_shape_problem(functions, weights, rows, cells)
+        if shapes:
+            raise _Refused(shapes)
+
+
+def _global_shape_problem(functions: tuple, weights: tuple, rows: int, cells: int) -> str:
+    """What is wrong with a global part's shapes (W (m, n), G (r, m)), or ''."""
+    m = functions[0]
+    if not 1 <= m <= MAX_GLOBAL_FUNCTIONS or functions[1] != cells:
+        return (
+            f"global_functions has shape {list(functions)}; expected 1 to "
+            f"{MAX_GLOBAL_FUNCTIONS} functions of the {cells} projector cells"
+        )
+    if tuple(weights) != (rows, m):
+        return (
+            f"global_weights has shape {list(weights)}; expected one weight per function for "
+            f"each camera pixel, [{rows}, {m}]"
+        )
+    return ""
+
+
+def _global_problem(functions, weights, rows: int, cells: int) -> str:
+    """What is wrong with a global part (both or neither given, shapes, finite values), or ''."""
+    if functions is None and weights is None:
+        return ""
+    if functions is None or weights is None:
+        return "a global part needs both global_functions and global_weights"
+    shapes = _global_shape_problem(np.shape(functions), np.shape(weights), rows, cells)
+    if shapes:
+        return shapes
+    for name, values in (("global_functions", functions), ("global_weights", weights)):
+        if not np.all(np.isfinite(values)):
+            return f"{name} holds NaN or infinite values"
+    return ""
 
 
 def _memory(headers, rows, cells, projector, basis, bases) -> int:

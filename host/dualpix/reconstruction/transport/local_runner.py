@@ -5,8 +5,6 @@ import os
 from collections.abc import Iterable, Iterator
 from typing import Any
 
-import numpy as np
-
 from dualpix.reconstruction.backend import one_blas_thread
 from dualpix.reconstruction.transport.blocks import BlockOutput, BlockProblem, Runner, Task
 
@@ -46,7 +44,7 @@ def local_runner(problem: BlockProblem) -> Runner:
 
 
 def _solve(
-    arguments: tuple[BlockProblem, Any, np.ndarray, np.ndarray, np.ndarray | None],
+    arguments: tuple,
 ) -> tuple[Any, BlockOutput]:
     problem, key, *block = arguments
     return key, problem.solve(*block)

@@ -12,7 +12,7 @@ in block order whatever order they finish in (``transport.runners``).
 """
 
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -23,7 +23,9 @@ from dualpix.reconstruction.backend import ARRAY_DEVICES, Products, fixed_produc
 from dualpix.reconstruction.noise import differential_noise
 from dualpix.reconstruction.operators import ANALYSIS_CHUNK, Basis, make_basis
 from dualpix.reconstruction.solvers.batched import STOP_REASONS, Rule
+from dualpix.reconstruction.transport.block_solver import RESIDUAL_FLOOR
 from dualpix.reconstruction.transport.blocks import BlockProblem, Runner
+from dualpix.reconstruction.transport.global_light import global_model
 from dualpix.reconstruction.transport.runners import open_runner
 
 SOLVERS = ("romp", "omp")
@@ -33,8 +35,6 @@ AUTO_BASES = ("identity", "db8")
 """what ``basis="auto"`` chooses from, per pixel: Eq. 8 first (the paper's usual case), Eq. 9"""
 NOISE_SIGMAS = 3.0
 """a pixel is lit when its energy exceeds pure noise by this many standard deviations"""
-RESIDUAL_FLOOR = 1e-6
-"""relative residual at which a noise-free pixel counts as fitted (float32 data)"""
 
 
 @dataclass(frozen=True)
@@ -60,6 +60,11 @@ class TransportSettings:
     """solve on a local dask cluster of this many processes; None: threads of this process"""
     scheduler: str | None = None
     """solve on the dask cluster whose scheduler is at this address"""
+    global_light: bool = True
+    """model each row as sparse cells plus smooth tents (``global_light``): interreflection and
+    every other light that reaches a pixel from many cells; False: sparse rows only (Eq. 8)"""
+    global_nodes: int | None = None
+    """tent nodes per side of the pattern grid; None: chosen from the number of patterns"""
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
@@ -105,6 +110,10 @@ class TransportSettings:
 class TransportResult:
     coefficients: scipy.sparse.csr_matrix
     """camera pixels x cells, each row in its pixel's basis"""
+    global_functions: np.ndarray | None
+    """the global part's tents W (m, n), or None without one"""
+    global_weights: np.ndarray | None
+    """per camera pixel, its weights of the tents (r, m): T = coefficients Ψ + weights W"""
     basis: np.ndarray
     """per camera pixel, the index into the settings' ``bases`` of its basis (0 if skipped)"""
     error: np.ndarray
@@ -136,8 +145,9 @@ def reconstruct_transport(
     """Solve yᵢ = A tᵢ for every pixel column of ``measurements`` (k x r).
 
     ``signs`` is the k x n ±1 pattern matrix, ``noise`` the per-pixel noise level (r,),
-    ``flood`` the per-pixel flood-lit value (r,), which ``basis="auto"`` needs to compare
-    bases. ``progress(done, total)`` is called after each block.
+    ``flood`` the per-pixel flood-lit value (r,), which the global part and ``basis="auto"``
+    need (without it, rows are sparse only). ``progress(done, total)`` is called after each
+    block.
     """
     channel = Channel(measurements, noise, flood)
     (result,) = _reconstruct(signs, [channel], projector_shape, settings, progress)
@@ -157,6 +167,11 @@ def _reconstruct(
         atoms = tuple(_atoms(signs, basis, products) for basis in bases)
         totals = tuple(basis.forward(np.ones(signs.shape[1], np.float32)) for basis in bases)
     pool = min(signs.shape[1], settings.pool or 2 * settings.sparsity)
+    model = (
+        global_model(signs, projector_shape, settings.global_nodes)
+        if settings.global_light
+        else None
+    )
     problem = BlockProblem(
         atoms,
         totals,
@@ -165,6 +180,7 @@ def _reconstruct(
         pool,
         settings.held_back,
         settings.array_device,
+        None if model is None else model.seen,
     )
     with open_runner(problem, settings.workers, settings.scheduler) as run:
         for channel in channels:
@@ -173,7 +189,10 @@ def _reconstruct(
                     "basis auto compares bases on each pixel's flood-lit value too: give flood, "
                     "the mean of y₊ + y₋ less twice the dark level"
                 )
-            yield _solve_channel(run, signs.shape, channel, settings.block, progress)
+            result = _solve_channel(run, signs.shape, channel, settings.block, progress)
+            if result.global_weights is not None:
+                result = replace(result, global_functions=model.functions)
+            yield result
 
 
 def _solve_channel(
@@ -190,18 +209,22 @@ def _solve_channel(
     energy = np.einsum("kr,kr->r", measurements, measurements, dtype=np.float64)
     lit = energy > k * noise**2 * (1.0 + NOISE_SIGMAS * np.sqrt(2.0 / k))
     lit &= energy > 0
+    if flood is not None:  # light the ±1 patterns barely see: from many cells, evenly
+        lit |= np.abs(flood) * np.sqrt(k) > NOISE_SIGMAS * noise
     pixels = np.flatnonzero(lit)
     tolerances = np.maximum(
         np.sqrt(k) * noise / np.sqrt(np.maximum(energy, 1e-300)), RESIDUAL_FLOOR
     )[pixels]
     rows = np.ascontiguousarray(measurements[:, pixels].T, dtype=np.float32)
     floods = None if flood is None else np.asarray(flood, dtype=np.float64)[pixels]
+    noises = np.asarray(noise, dtype=np.float64)[pixels]
     tasks = (
         (
             start,
             rows[start : start + block],
             tolerances[start : start + block],
             None if floods is None else floods[start : start + block],
+            noises[start : start + block],
         )
         for start in range(0, len(pixels), block)
     )
@@ -211,6 +234,7 @@ def _solve_channel(
     basis = np.zeros(r, dtype=np.uint8)
     error = np.full(r, np.nan, dtype=np.float32)
     stopped: dict = {}
+    weights: np.ndarray | None = None
     done = 0
     for start, output in run(tasks):
         block_pixels = pixels[start : start + len(output.size)]
@@ -223,6 +247,10 @@ def _solve_channel(
         iterations[block_pixels] = output.iterations
         basis[block_pixels] = output.basis
         error[block_pixels] = output.error
+        if output.weights.shape[1]:
+            if weights is None:
+                weights = np.zeros((r, output.weights.shape[1]), dtype=np.float32)
+            weights[block_pixels] = output.weights
         for code, count in zip(*np.unique(output.stopped, return_counts=True), strict=True):
             stopped[STOP_REASONS[code]] = stopped.get(STOP_REASONS[code], 0) + int(count)
         done += len(block_pixels)
@@ -234,7 +262,15 @@ def _solve_channel(
     )
     coefficients = scipy.sparse.csr_matrix((value.astype(np.float32), (row, column)), shape=(r, n))
     return TransportResult(
-        coefficients, basis, error, len(pixels), int((~lit).sum()), iterations, stopped
+        coefficients,
+        None,
+        weights,
+        basis,
+        error,
+        len(pixels),
+        int((~lit).sum()),
+        iterations,
+        stopped,
     )
 
 
@@ -283,10 +319,20 @@ def transport_from_scan(
 
     results = _reconstruct(signs, channel_data(), acquisition.pattern_shape, settings, progress)
     shapes = (camera_shape, acquisition.pattern_shape)
-    if len(bases) == 1:
-        ((basis, level),) = bases
-        return [LightTransport(result.coefficients, *shapes, basis, level) for result in results]
-    return [
-        LightTransport(result.coefficients, *shapes, MIXED, bases=bases, row_basis=result.basis)
-        for result in results
-    ]
+    transports = []
+    for result in results:
+        if len(bases) == 1:
+            ((basis, level),) = bases
+            named: dict = {"basis": basis, "level": level}
+        else:
+            named = {"basis": MIXED, "bases": bases, "row_basis": result.basis}
+        transports.append(
+            LightTransport(
+                result.coefficients,
+                *shapes,
+                **named,
+                global_functions=result.global_functions,
+                global_weights=result.global_weights,
+            )
+        )
+    return transports

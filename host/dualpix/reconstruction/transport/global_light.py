@@ -1,0 +1,250 @@
+"""The global part of a light transport: light that reaches a camera pixel from many cells.
+
+Interreflection, light scattered under a surface and a bounce off a wall give every camera
+pixel a little light from many projector cells: a dense, smooth part of its reflectance
+function that no pursuit of a few hundred cells holds (the paper's Eq. 8 assumes it away). So
+each row is modelled as t = s + Wᵀ g: s sparse in the pixel's basis (its direct light, as
+before) and g the weights of m smooth coarse functions W, bilinear tents on a coarse grid of
+nodes. The tents are a partition of unity, so together they hold the flood and any light that
+varies slowly over the pattern grid; light spread a few cells around a pixel's direct light
+is held by the cells themselves, once the slow part no longer hides them.
+
+The ±1 patterns hardly see a row's mean, but every pattern pair sees it exactly: y₊ + y₋ is
+the flood-lit value T 1 (less twice the dark level) whatever the pattern. Its mean over the k
+pairs is one more measurement row, 1ᵀ t = f, with noise σ/√k, so it is weighted √k to share
+the noise level σ of the ±1 rows.
+
+A pixel (:func:`fit_global`) keeps its sparse result if that already fits its measurements
+and its flood-lit value to the noise. Otherwise the sparse result's residual gives a first g;
+a second pursuit, on the measurements less that light, finds the direct support the slow
+light no longer disguises; support and tents are then fitted jointly by least squares, and the
+joint model is kept where it lowers the residual by more than its extra unknowns are expected
+to (Akaike's criterion with the scan's own noise level), so that direct-only pixels keep their
+sparse rows exactly.
+"""
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse
+
+from dualpix.errors import DualpixError
+from dualpix.reconstruction.transport.block_solver import (
+    BATCH,
+    RESIDUAL_FLOOR,
+    TOLERANCE,
+    BlockSolution,
+    replace_rows,
+    select_rows,
+)
+
+MAX_NODES = 9
+"""tent nodes per side of the pattern grid: 81 functions hold smooth light to well under 0.1 %
+of a relit image (measured: docs/performance.md, 'Global light')"""
+PATTERNS_PER_FUNCTION = 5
+"""fewer nodes where a scan has fewer than this many patterns per coarse function"""
+FLOOD_FLOOR = 1e-4
+"""a flood-lit value predicted within this share counts as fitted, whatever the noise"""
+RIDGE = 1e-10
+"""added to the normal equations' diagonal, relative to its mean: keeps them solvable"""
+FIT_SIGMAS = 3.0
+"""a sparse result fits the flood-lit value when it misses by less than this many σ/√k"""
+
+
+@dataclass(frozen=True)
+class GlobalModel:
+    """What every block shares: the tents W (m, n) and what the patterns see of them."""
+
+    functions: np.ndarray
+    """W: (m, n) float32, each row a tent over the pattern grid (row-major)"""
+    seen: np.ndarray
+    """(k + 1, m) float64: row 0 the flood row √k W 1, then A Wᵀ"""
+
+    @property
+    def flood_weight(self) -> float:
+        return float(np.sqrt(self.seen.shape[0] - 1))
+
+
+def node_count(side: int, patterns: int) -> int:
+    """Tent nodes along one side of ``side`` cells for a scan of ``patterns`` patterns."""
+    nodes = int(np.sqrt(patterns / PATTERNS_PER_FUNCTION))
+    return max(1, min(MAX_NODES, nodes, side))
+
+
+def tents(shape: tuple[int, int], nodes: tuple[int, int]) -> np.ndarray:
+    """Bilinear tents on a ``nodes`` grid spanning ``shape``'s cell centres, (m, n) float32.
+
+    The first and last node of each side sit on the first and last cell centre, so every cell
+    is between nodes and the tents sum to 1 on every cell (a partition of unity).
+    """
+
+    def one_side(length: int, count: int) -> np.ndarray:
+        if count == 1:
+            return np.ones((1, length))
+        centres = np.arange(length, dtype=np.float64)
+        where = np.linspace(0.0, length - 1.0, count)
+        step = where[1] - where[0]
+        return np.maximum(0.0, 1.0 - np.abs(centres[None, :] - where[:, None]) / step)
+
+    rows, columns = one_side(shape[0], nodes[0]), one_side(shape[1], nodes[1])
+    functions = np.einsum("ay,bx->abyx", rows, columns).reshape(nodes[0] * nodes[1], -1)
+    return functions.astype(np.float32)
+
+
+def global_model(signs: np.ndarray, shape: tuple[int, int], nodes: int | None) -> GlobalModel:
+    """The tents for this scan's pattern grid and what its k patterns (k x n ±1) see of them.
+
+    ``nodes`` per side; None chooses it from the number of patterns (:func:`node_count`).
+    """
+    k = signs.shape[0]
+    if nodes is None:
+        counts = (node_count(shape[0], k), node_count(shape[1], k))
+    elif not 1 <= nodes <= min(shape):
+        raise DualpixError(
+            f"--global-nodes {nodes} must be from 1 to the pattern grid's shorter side "
+            f"({min(shape)})"
+        )
+    else:
+        counts = (nodes, nodes)
+    functions = tents(shape, counts)
+    sparse = scipy.sparse.csr_matrix(functions.astype(np.float64))  # 4 tents per cell at most
+    seen = np.empty((k + 1, len(functions)))
+    seen[0] = np.sqrt(k) * functions.sum(axis=1, dtype=np.float64)
+    # a sparse product: one thread, so the same bits at any core count
+    seen[1:] = (sparse @ np.asarray(signs, dtype=np.float64).T).T
+    return GlobalModel(functions, seen)
+
+
+def fit_global(
+    first: BlockSolution,
+    basis: Any,
+    y: Any,
+    tol: Any,
+    flood: Any,
+    noise: Any,
+    pursue: Callable[[Any, Any, Any], tuple[BlockSolution, Any]],
+    atoms: list[Any],
+    totals: list[Any],
+    seen: Any,
+    xp: Any = np,
+) -> tuple[BlockSolution, Any, Any]:
+    """A block's pixels with their global part: the solution, the basis index per pixel and
+    the tent weights g (B, m), zero where the sparse ``first`` result is kept.
+
+    ``first`` is the block's sparse result (``basis`` its basis per pixel), ``y`` (B, k) the
+    measurements, ``tol`` their relative tolerances, ``flood`` (B,) the flood-lit values and
+    ``noise`` (B,) σ per row; ``pursue(y, tol, flood)`` runs the sparse pursuit again on
+    other measurements; ``seen`` is :attr:`GlobalModel.seen` on the device.
+    """
+    k = y.shape[1]
+    weight = float(np.sqrt(k))
+    weights = xp.zeros((len(y), seen.shape[1]), dtype=xp.float32)
+    predicted = _predicted_flood(first, basis, totals, xp)
+    missed = xp.abs(predicted - flood)
+    fitted = (first.stopped == TOLERANCE) & (
+        missed <= FIT_SIGMAS * noise / weight + FLOOD_FLOOR * xp.abs(flood)
+    )
+    todo = xp.flatnonzero(~fitted)
+    if len(todo) == 0:
+        return first, basis, weights
+    rows = xp.concatenate([(weight * (flood - predicted))[:, None], first.residual], axis=1)
+    rows = rows[todo].astype(xp.float64)
+    start = xp.linalg.lstsq(seen, rows.T, rcond=None)[0].T  # the light the residual holds
+    less = y[todo] - (start @ seen[1:].T).astype(xp.float32)
+    norms = xp.sqrt(xp.sum(y[todo].astype(xp.float64) ** 2, axis=1))
+    less_norms = xp.sqrt(xp.sum(less.astype(xp.float64) ** 2, axis=1))
+    again_tol = xp.maximum(tol[todo] * norms / xp.maximum(less_norms, 1e-300), RESIDUAL_FLOOR)
+    again_flood = flood[todo] - start @ seen[0] / weight
+    second, second_basis = pursue(less, again_tol.astype(xp.float32), again_flood)
+    augmented = xp.concatenate([(weight * flood[todo])[:, None], y[todo]], axis=1)
+    values, tent_weights, joint_rss = _joint_fit(
+        second, second_basis, augmented, atoms, totals, seen, weight, xp
+    )
+    first_rss = xp.sum(rows**2, axis=1)
+    extra = second.size - first.size[todo] + seen.shape[1]
+    better = first_rss - joint_rss > 2.0 * extra * noise[todo].astype(xp.float64) ** 2
+    chosen = xp.flatnonzero(better)
+    joint = select_rows(second, chosen)
+    joint.values = values[chosen].astype(xp.float32)
+    where = todo[chosen]
+    solution = replace_rows(first, joint, where, xp)
+    basis = basis.copy()
+    basis[where] = second_basis[chosen]
+    weights[where] = tent_weights[chosen].astype(xp.float32)
+    return solution, basis, weights
+
+
+def _predicted_flood(solution: BlockSolution, basis: Any, totals: list[Any], xp: Any) -> Any:
+    """Each pixel's flood-lit value as its sparse row predicts it: Σ x_j (Ψ 1)_j."""
+    present = xp.arange(solution.cells.shape[1])[None, :] < solution.size[:, None]
+    per_cell = _by_basis(totals, basis, solution.cells, xp)
+    return xp.sum(xp.where(present, solution.values * per_cell, 0.0), axis=1, dtype=xp.float64)
+
+
+def _by_basis(tables: list[Any], basis: Any, cells: Any, xp: Any) -> Any:
+    """``tables[basis[b]][cells[b]]`` for every pixel b: a row of each pixel's own basis."""
+    out = tables[0][cells]
+    for index in range(1, len(tables)):
+        rows = xp.flatnonzero(basis == index)
+        if len(rows):
+            out[rows] = tables[index][cells[rows]]
+    return out
+
+
+def _joint_fit(
+    solution: BlockSolution,
+    basis: Any,
+    augmented: Any,
+    atoms: list[Any],
+    totals: list[Any],
+    seen: Any,
+    weight: float,
+    xp: Any,
+) -> tuple[Any, Any, Any]:
+    """Least squares over each pixel's support and all tents, flood row included: the support's
+    values (B, s), the tent weights (B, m) and the residual sum of squares (B,).
+
+    ``augmented`` (B, k + 1) is the flood row (√k f) and the measurements. The normal equations
+    are solved in float64, BATCH pixels at a time (their columns are B x s x (k + 1) floats).
+    """
+    count, width = solution.cells.shape
+    m = seen.shape[1]
+    values = xp.zeros((count, width))
+    tent_weights = xp.zeros((count, m))
+    rss = xp.zeros(count)
+    shared = seen.T @ seen
+    for start in range(0, count, BATCH):
+        part = slice(start, start + BATCH)
+        cells, size = solution.cells[part], solution.size[part]
+        present = xp.arange(width)[None, :] < size[:, None]
+        columns = xp.zeros((len(cells), width, augmented.shape[1]))
+        for index in range(len(atoms)):
+            rows = xp.flatnonzero(basis[part] == index)
+            if len(rows) == 0:
+                continue
+            chosen = cells[rows]
+            columns[rows, :, 1:] = atoms[index][chosen]
+            columns[rows, :, 0] = weight * totals[index][chosen]
+        columns *= present[:, :, None]
+        target = augmented[part].astype(xp.float64)
+        gram = xp.zeros((len(cells), width + m, width + m))
+        gram[:, :width, :width] = columns @ columns.transpose(0, 2, 1)
+        cross = columns @ seen
+        gram[:, :width, width:] = cross
+        gram[:, width:, :width] = cross.transpose(0, 2, 1)
+        gram[:, width:, width:] = shared
+        padded = xp.flatnonzero(~present.ravel())
+        diagonal = gram.reshape(len(cells), -1)[:, :: width + m + 1]
+        diagonal[:, :width].reshape(-1)[padded] = 1.0
+        scale = xp.maximum(xp.mean(diagonal, axis=1), 1e-300)
+        diagonal += RIDGE * scale[:, None]
+        right = xp.concatenate([xp.einsum("bsk,bk->bs", columns, target), target @ seen], axis=1)
+        solved = xp.linalg.solve(gram, right[:, :, None])[:, :, 0]
+        values[part] = solved[:, :width]
+        tent_weights[part] = solved[:, width:]
+        residual = target - xp.einsum("bsk,bs->bk", columns, solved[:, :width])
+        residual -= solved[:, width:] @ seen.T
+        rss[part] = xp.sum(residual**2, axis=1)
+    return values, tent_weights, rss

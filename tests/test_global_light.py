@@ -1,0 +1,243 @@
+"""The global part of a transport: smooth light from many cells beside each pixel's sparse row.
+
+The transports here are made by this file's own generators, not the simulator's: direct
+footprints of a few cells, plus light from everywhere (a few smooth fields mixed differently
+at every pixel: low rank across pixels) or light spread a few cells around each footprint
+(smooth, but different at every pixel).
+"""
+
+import zipfile
+
+import numpy as np
+import pytest
+import scipy.sparse
+
+from dualpix.errors import DualpixError
+from dualpix.patterns import bernoulli_signs
+from dualpix.reconstruction.noise import differential_noise
+from dualpix.reconstruction.transport.global_light import node_count, tents
+from dualpix.reconstruction.transport.light_transport import LightTransport, load_transport
+from dualpix.reconstruction.transport.reconstruct import TransportSettings, reconstruct_transport
+
+GRID = (32, 32)
+CELLS = GRID[0] * GRID[1]
+PATTERNS = 400
+
+
+@pytest.fixture(scope="module")
+def signs():
+    return bernoulli_signs(21, GRID, PATTERNS).astype(np.float32)
+
+
+def _direct(pixels: int, seed: int) -> np.ndarray:
+    """Compact footprints: a 3 x 2 to 5 x 4 block of cells per pixel with uneven values."""
+    rng = np.random.default_rng(seed)
+    rows = np.zeros((pixels, *GRID))
+    for row in rows:
+        y, x = rng.integers(2, GRID[0] - 6, 2)
+        h, w = rng.integers(3, 6), rng.integers(2, 5)
+        row[y : y + h, x : x + w] = rng.uniform(0.3, 1.0, (h, w)) / (h * w)
+    return rows.reshape(pixels, -1)
+
+
+def _from_everywhere(direct: np.ndarray, share: float, seed: int) -> np.ndarray:
+    """Each pixel gets ``share`` of its light from a mix of four smooth fields."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[: GRID[0], : GRID[1]] / GRID[0]
+    fields = np.stack(
+        [
+            np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * s * s)).ravel()
+            for cx, cy, s in rng.uniform([0, 0, 0.2], [1, 1, 0.6], (4, 3))
+        ]
+    )
+    mixed = rng.uniform(0, 1, (len(direct), 4)) @ fields
+    mixed *= (share / (1 - share) * direct.sum(axis=1) / mixed.sum(axis=1))[:, None]
+    return direct + mixed
+
+
+def _spread(direct: np.ndarray, share: float, sigma: float) -> np.ndarray:
+    """``share`` of each pixel's light blurred by a Gaussian of ``sigma`` cells."""
+    radius = int(np.ceil(3 * sigma))
+    offsets = np.arange(-radius, radius + 1)
+    kernel = np.exp(-(offsets[:, None] ** 2 + offsets[None, :] ** 2) / (2 * sigma**2))
+    blurred = np.zeros((len(direct), *GRID))
+    images = direct.reshape(len(direct), *GRID)
+    padded = np.pad(images, ((0, 0), (radius, radius), (radius, radius)))
+    for i, dy in enumerate(offsets):
+        for j, dx in enumerate(offsets):
+            window = padded[
+                :, radius + dy : radius + dy + GRID[0], radius + dx : radius + dx + GRID[1]
+            ]
+            blurred += kernel[i, j] * window
+    blurred = blurred.reshape(len(direct), -1)
+    blurred *= (direct.sum(axis=1) / blurred.sum(axis=1))[:, None]
+    return (1 - share) * direct + share * blurred
+
+
+def _scan(signs: np.ndarray, truth: np.ndarray, noise: float, seed: int = 0):
+    """Both halves of every pattern through ``truth``, with Gaussian noise of ``noise`` x the
+    brightest half-lit pixel: the measurements, their noise levels and flood-lit values."""
+    lit = (signs > 0).astype(np.float64)
+    up, down = lit @ truth.T, (1.0 - lit) @ truth.T
+    if noise:
+        rng = np.random.default_rng(seed)
+        sigma = noise * (truth.sum(axis=1) / 2).max()
+        up, down = up + rng.normal(0, sigma, up.shape), down + rng.normal(0, sigma, down.shape)
+    flood = up.mean(axis=0) + down.mean(axis=0)
+    return (up - down).astype(np.float32), differential_noise(up, down), flood
+
+
+def _dense(result) -> np.ndarray:
+    dense = result.coefficients.toarray().astype(np.float64)
+    if result.global_weights is not None:
+        dense += result.global_weights.astype(np.float64) @ result.global_functions
+    return dense
+
+
+def _relight_errors(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """Relative error relighting 32 random halves, and four structured patterns together."""
+    rng = np.random.default_rng(99)
+    random = (rng.random((CELLS, 32)) < 0.5).astype(np.float64)
+    yy, xx = np.mgrid[: GRID[0], : GRID[1]]
+    structured = np.stack(
+        [
+            (xx < GRID[1] // 2).ravel(),
+            (yy < GRID[0] // 3).ravel(),
+            ((xx // 8 + yy // 8) % 2 == 0).ravel(),
+            ((xx - 10) ** 2 + (yy - 20) ** 2 < 16).ravel(),
+        ],
+        axis=1,
+    ).astype(np.float64)
+    return tuple(
+        float(np.linalg.norm((estimate - truth) @ light) / np.linalg.norm(truth @ light))
+        for light in (random, structured)
+    )
+
+
+def test_tents_are_a_partition_of_unity_and_fewer_for_short_scans():
+    functions = tents((20, 13), (5, 4))
+    assert functions.shape == (20, 260) and functions.dtype == np.float32
+    np.testing.assert_allclose(functions.sum(axis=0), 1.0, atol=1e-6)
+    assert functions.min() >= 0
+    assert node_count(256, 1000) == 9 and node_count(256, 100) == 4 and node_count(3, 1000) == 3
+    assert node_count(64, 3) == 1
+
+
+@pytest.mark.parametrize(
+    ("generator", "limits"),
+    [
+        ("everywhere", (0.003, 0.003)),  # measured 0.01 %, 0.01 %
+        ("spread", (0.006, 0.008)),  # measured 0.18 %, 0.24 %
+    ],
+)
+def test_global_light_relights_to_a_percent_where_sparse_rows_cannot(signs, generator, limits):
+    direct = _direct(60, seed=1)
+    truth = (
+        _from_everywhere(direct, 0.3, 2) if generator == "everywhere" else _spread(direct, 0.3, 2.0)
+    )
+    y, noise, flood = _scan(signs, truth, 0.0)
+    default = reconstruct_transport(signs, y, noise, GRID, flood=flood)
+    sparse = reconstruct_transport(
+        signs, y, noise, GRID, TransportSettings(global_light=False), flood=flood
+    )
+    with_global = _relight_errors(_dense(default), truth)
+    without = _relight_errors(_dense(sparse), truth)
+    assert with_global[0] < limits[0] and with_global[1] < limits[1]
+    assert min(without) > 3 * max(with_global)
+
+
+def test_with_camera_noise_global_light_stays_within_target(signs):
+    direct = _direct(60, seed=3)
+    truth = _from_everywhere(direct, 0.3, 4)
+    y, noise, flood = _scan(signs, truth, 0.01)
+    result = reconstruct_transport(signs, y, noise, GRID, flood=flood)
+    random, structured = _relight_errors(_dense(result), truth)
+    assert random < 0.01 and structured < 0.03  # measured 0.45 %, 1.4 %
+
+
+def test_direct_only_rows_keep_their_sparse_result_exactly(signs):
+    truth = _direct(40, seed=5)
+    y, noise, flood = _scan(signs, truth, 0.0)
+    default = reconstruct_transport(signs, y, noise, GRID, flood=flood)
+    sparse = reconstruct_transport(
+        signs, y, noise, GRID, TransportSettings(global_light=False), flood=flood
+    )
+    assert (default.coefficients != sparse.coefficients).nnz == 0
+    assert not np.any(default.global_weights)
+
+
+def test_processes_give_the_same_global_part_as_one_process(signs):
+    truth = _from_everywhere(_direct(24, seed=6), 0.3, 7)
+    y, noise, flood = _scan(signs, truth, 0.01)
+    runs = [
+        reconstruct_transport(
+            signs, y, noise, GRID, TransportSettings(block=8, workers=workers), flood=flood
+        )
+        for workers in (None, 2)
+    ]
+    assert (runs[0].coefficients != runs[1].coefficients).nnz == 0
+    np.testing.assert_array_equal(runs[0].global_weights, runs[1].global_weights)
+    assert np.any(runs[0].global_weights)
+
+
+def _transport_with_global(rows: int = 6) -> LightTransport:
+    rng = np.random.default_rng(8)
+    matrix = scipy.sparse.random(rows, 48, density=0.1, random_state=2, format="csr")
+    functions = tents((6, 8), (2, 3))
+    weights = rng.random((rows, len(functions))).astype(np.float32)
+    return LightTransport(
+        matrix.astype(np.float32),
+        (2, 3),
+        (6, 8),
+        global_functions=functions,
+        global_weights=weights,
+    )
+
+
+def test_relight_and_dual_use_the_global_part_and_the_file_round_trips(tmp_path):
+    transport = _transport_with_global()
+    dense = transport.matrix.toarray() + transport.global_weights @ transport.global_functions
+    light, camera = np.random.default_rng(1).random((2, 48))[0], np.arange(6.0)
+    np.testing.assert_allclose(transport.relight(light).ravel(), dense @ light, rtol=1e-6)
+    np.testing.assert_allclose(transport.dual(camera).ravel(), dense.T @ camera, rtol=1e-6)
+    path = tmp_path / "T.npz"
+    transport.save(path)
+    sparse_part = scipy.sparse.load_npz(path)
+    np.testing.assert_array_equal(sparse_part.toarray(), transport.matrix.toarray())
+    again = load_transport(path)
+    np.testing.assert_array_equal(again.global_weights, transport.global_weights)
+    np.testing.assert_array_equal(again.relight(light), transport.relight(light))
+
+
+def _rewritten(source, target, **changes) -> None:
+    """``source``'s npz with some arrays replaced (None: removed)."""
+    with np.load(source) as arrays:
+        contents = {key: arrays[key] for key in arrays.files}
+    for key, value in changes.items():
+        if value is None:
+            contents.pop(key)
+        else:
+            contents[key] = value
+    with open(target, "wb") as handle:
+        np.savez(handle, **contents)
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"global_weights": None}, "not its partner"),
+        ({"global_weights": np.zeros((5, 6), np.float32)}, r"global_weights has shape \[5, 6\]"),
+        ({"global_functions": np.zeros((6, 40), np.float32)}, "functions of the 48 projector"),
+        ({"global_weights": np.full((6, 6), np.nan, np.float32)}, "NaN or infinite"),
+        ({"global_functions": np.zeros(48, np.float32)}, "expected 2 dimension"),
+    ],
+)
+def test_a_damaged_global_part_is_a_one_line_error(tmp_path, changes, message):
+    good = tmp_path / "T.npz"
+    _transport_with_global().save(good)
+    bad = tmp_path / "bad.npz"
+    _rewritten(good, bad, **changes)
+    with pytest.raises(DualpixError, match=message) as caught:
+        load_transport(bad)
+    assert "\n" not in str(caught.value)
+    assert zipfile.is_zipfile(bad)
