@@ -3,8 +3,18 @@
 Copy it to the board's root next to the dualpix_device package (see docs/hardware.md). Options
 of board_pico.build: link="hid" for USB HID, sensor="ads1115" for the I2C ADC, watchdog_ms=0
 to leave the watchdog off while developing.
+
+Ctrl-C is off from the first line: a host that opens the port as soon as USB enumerates sends
+HELLO, whose frame holds 0x03, while the imports below still run, and the REPL would take that
+byte for Ctrl-C. It comes back when the firmware does not run (safe mode) or stops.
 """
 
-from dualpix_device.board_pico import main
+import micropython
 
-main()
+micropython.kbd_intr(-1)
+try:
+    from dualpix_device.board_pico import main
+
+    main()
+finally:
+    micropython.kbd_intr(3)

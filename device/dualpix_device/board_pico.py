@@ -35,6 +35,7 @@ SMPS_MODE_PIN = 23
 """Not on the header: high puts the Pico's regulator in PWM mode, less ripple on the ADC (not on
 a Pico W, where GPIO23 powers the radio)."""
 I2C_FREQ = 400000
+LABEL_FILE = "label.txt"
 WATCHDOG_MS = 4000
 """Longer than the longest step (1 s settle + 1 s integration); the RP2040 allows 8388 ms."""
 PICO_ADC_BITS = 12
@@ -166,7 +167,15 @@ def hid_link():
 
 
 def board_name():
-    return "dualpix " + getattr(sys.implementation, "_machine", "Pico")
+    """INFO's name: ``dualpix`` and the machine, then the words of the optional ``label.txt``
+    on the board (e.g. ``rig=left``), which tell boards apart."""
+    name = "dualpix " + getattr(sys.implementation, "_machine", "Pico")
+    try:
+        with open(LABEL_FILE) as handle:
+            label = " ".join(handle.read().split())
+    except OSError:
+        label = ""
+    return name + " " + label if label else name
 
 
 def build(
@@ -176,7 +185,7 @@ def build(
     "pico" or "ads1115"; ``watchdog_ms`` 0 leaves the watchdog off (it cannot be stopped once
     started); ``smps_pwm`` None means yes unless the board is a Pico W."""
     if smps_pwm is None:
-        smps_pwm = " W" not in board_name()
+        smps_pwm = " W" not in getattr(sys.implementation, "_machine", "Pico")
     if smps_pwm:
         machine.Pin(SMPS_MODE_PIN, machine.Pin.OUT, value=1)
     if sensor == "ads1115":

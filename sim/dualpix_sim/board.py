@@ -197,7 +197,46 @@ class _FirmwareLink:
         self._board._outbound(bytes(data))
 
 
-class VirtualBoard:
+class ServesFromThread:
+    """The life cycle both simulated boards share: ``serve`` loops until ``request_stop`` (it
+    waits on ``_wake_r`` too, so a stop wakes it at once), ``start`` runs it in ``_thread``,
+    ``stop`` ends it and calls ``close``, and ``with`` starts and stops."""
+
+    join_s = 5.0
+
+    def _init_serving(self) -> None:
+        self._stop = threading.Event()
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_w, False)
+        self._thread: threading.Thread | None = None
+
+    def request_stop(self) -> None:
+        """Ask ``serve`` to return (safe from a signal handler or another thread)."""
+        self._stop.set()
+        with contextlib.suppress(OSError):
+            os.write(self._wake_w, b"x")
+
+    def stop(self) -> None:
+        self.request_stop()
+        if self._thread is not None:
+            self._thread.join(self.join_s)
+            self._thread = None
+        self.close()
+
+    def _close_wake(self) -> None:
+        for fd in (self._wake_r, self._wake_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    def __enter__(self):
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+class VirtualBoard(ServesFromThread):
     """The firmware command loop on a pty, fed by a simulated photodiode; optional faults.
 
     ``start()`` serves from a thread (tests), ``serve()`` in the calling thread (``dualpix sim
@@ -238,10 +277,7 @@ class VirtualBoard:
         self._late: list[tuple[float, bytes]] = []
         self._stall_until = 0.0
         self._back_at: float | None = None
-        self._stop = threading.Event()
-        self._wake_r, self._wake_w = os.pipe()
-        os.set_blocking(self._wake_w, False)
-        self._thread: threading.Thread | None = None
+        self._init_serving()
         self._closed = False
 
     # -- life cycle ------------------------------------------------------------------------
@@ -257,35 +293,13 @@ class VirtualBoard:
         self._thread.start()
         return path
 
-    def request_stop(self) -> None:
-        """Ask ``serve`` to return (safe from a signal handler or another thread)."""
-        self._stop.set()
-        with contextlib.suppress(OSError):
-            os.write(self._wake_w, b"x")
-
-    def stop(self) -> None:
-        self.request_stop()
-        if self._thread is not None:
-            self._thread.join(5.0)
-            self._thread = None
-        self.close()
-
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
         self._close_pty()
         self.reader.close()
-        for fd in (self._wake_r, self._wake_w):
-            with contextlib.suppress(OSError):
-                os.close(fd)
-
-    def __enter__(self) -> "VirtualBoard":
-        self.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
+        self._close_wake()
 
     def info_name(self) -> str:
         """The INFO text: the board, its virtual screen and, once a host published the screen,
@@ -314,29 +328,14 @@ class VirtualBoard:
         self.firmware.start()
 
     def _open_pty(self) -> None:
-        master, slave = os.openpty()
-        tty.setraw(slave)  # no echo, no line editing: bytes pass as they are
-        os.set_blocking(master, False)
-        self._master, self._slave = master, slave  # holding the slave: no EIO between hosts
-        self.path = os.ttyname(slave)
+        # holding the slave: no EIO between hosts
+        self._master, self._slave, self.path = open_raw_pty()
 
     def _relink(self) -> None:
-        if self.link_path:
-            temporary = f"{self.link_path}.{os.getpid()}.tmp"
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(temporary)
-            os.symlink(self.path, temporary)
-            os.replace(temporary, self.link_path)
+        point_link(self.link_path, self.path)
 
     def _close_pty(self) -> None:
-        if self.link_path:
-            with contextlib.suppress(FileNotFoundError):
-                if os.path.islink(self.link_path) and os.readlink(self.link_path) == self.path:
-                    os.unlink(self.link_path)
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                with contextlib.suppress(OSError):
-                    os.close(fd)
+        close_pty(self.link_path, self.path, self._master, self._slave)
         self._master = self._slave = None
         self._rx.clear()
         self._partial.clear()
@@ -402,13 +401,9 @@ class VirtualBoard:
             self._power_on()
 
     def _read_master(self) -> None:
-        try:
-            data = os.read(self._master, 4096)
-        except OSError as error:
-            if error.errno in (errno.EAGAIN, errno.EIO):
-                return
-            raise
-        self._inbound(data)
+        data = read_master(self._master)
+        if data:
+            self._inbound(data)
 
     def _run_firmware(self) -> bool:
         """Step the firmware while it has work (bounded); True if it may have more. What a step
@@ -427,13 +422,7 @@ class VirtualBoard:
     def _flush(self) -> None:
         if self._master is None or not self._out:
             return
-        try:
-            written = os.write(self._master, self._out)
-        except OSError as error:
-            if error.errno not in (errno.EAGAIN, errno.EIO):
-                raise
-            written = 0
-        del self._out[:written]
+        write_master(self._master, self._out)
         if len(self._out) > MAX_OUTPUT:
             self.dropped_output += len(self._out) - MAX_OUTPUT
             del self._out[: len(self._out) - MAX_OUTPUT]
@@ -533,6 +522,60 @@ class VirtualBoard:
         return frame
 
 
+# -- the pty, shared with the emulated Pico ------------------------------------------------
+
+
+def open_raw_pty() -> tuple[int, int, str]:
+    """A new pty: (master, non-blocking; slave, raw: no echo, no line editing; its path)."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    os.set_blocking(master, False)
+    return master, slave, os.ttyname(slave)
+
+
+def point_link(link: str | None, path: str) -> None:
+    """Make ``link`` (when given) a symlink to ``path``, replaced atomically."""
+    if link:
+        temporary = f"{link}.{os.getpid()}.tmp"
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(temporary)
+        os.symlink(path, temporary)
+        os.replace(temporary, link)
+
+
+def close_pty(link: str | None, path: str | None, *fds) -> None:
+    """Close the pty's descriptors and remove ``link`` if it still points at ``path``."""
+    if link:
+        with contextlib.suppress(FileNotFoundError):
+            if os.path.islink(link) and os.readlink(link) == path:
+                os.unlink(link)
+    for fd in fds:
+        if fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+def read_master(master: int) -> bytes:
+    """What the host wrote, or b"" when nothing (or no host) is there."""
+    try:
+        return os.read(master, 4096)
+    except OSError as error:
+        if error.errno in (errno.EAGAIN, errno.EIO):
+            return b""
+        raise
+
+
+def write_master(master: int, out: bytearray) -> None:
+    """Write what the tty takes of ``out`` now, and remove it from ``out``."""
+    try:
+        written = os.write(master, out)
+    except OSError as error:
+        if error.errno not in (errno.EAGAIN, errno.EIO):
+            raise
+        written = 0
+    del out[:written]
+
+
 def peek_type(encoded: bytes) -> int | None:
     """The type byte of an encoded frame (no delimiter) without decoding it: version and type
     are never zero, so COBS leaves both in the first block. Damaged frames may lie; faults
@@ -573,6 +616,28 @@ def make_model(noise: str = "off", seed: int = 0, bits: int | None = None):
     return model, seed
 
 
+def check_link_folder(link: str | None) -> None:
+    """``--link``'s folder must exist and be writable before anything starts."""
+    if link is not None and not os.access(os.path.dirname(os.path.abspath(link)), os.W_OK):
+        raise SimUrlError(
+            f"dualpix sim serve --link {link}: no such folder, or not writable; "
+            "choose a path in an existing, writable folder"
+        )
+
+
+def announce_port(what: str, path: str, link: str | None, out) -> None:
+    """The port as the first line on ``out`` (flushed: a parent waits for it), and on stderr
+    the sensor URL to scan with."""
+    print(path, file=out, flush=True)
+    print(
+        f"{what} ready: scan with --sensor serial://{path}"
+        + (f" (or serial://{os.path.abspath(link)}, which follows it)" if link else "")
+        + "; Ctrl-C stops it",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
 def serve_main(
     scene: str = "camera",
     link: str | None = None,
@@ -585,11 +650,7 @@ def serve_main(
     """Run a virtual board until SIGTERM/SIGINT or the parent's exit; the first line on
     ``out`` (stdout) is the slave path, flushed."""
     model, seed = make_model(noise, seed, bits)
-    if link is not None and not os.access(os.path.dirname(os.path.abspath(link)), os.W_OK):
-        raise SimUrlError(
-            f"dualpix sim serve --link {link}: no such folder, or not writable; "
-            "choose a path in an existing, writable folder"
-        )
+    check_link_folder(link)
     board = VirtualBoard(scene, model, seed, link=link, faults=faults)
     parent = os.getppid()
     die_with_parent()
@@ -601,14 +662,7 @@ def serve_main(
         path = board.open()
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: board.request_stop())
-        print(path, file=out, flush=True)
-        print(
-            f"virtual board ready: scan with --sensor serial://{path}"
-            + (f" (or serial://{os.path.abspath(link)}, which follows it)" if link else "")
-            + "; Ctrl-C stops it",
-            file=sys.stderr,
-            flush=True,
-        )
+        announce_port("virtual board", path, link, out)
         board.serve(parent=parent)
     finally:
         board.close()

@@ -10,6 +10,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from dualpix.cli.pico import add_emulated_pico_options, add_firmware_parser
 from dualpix.errors import DualpixError
 
 
@@ -297,7 +298,7 @@ def _build_parser() -> argparse.ArgumentParser:
         parser_class=_Parser,
         metavar="DEVICE",
         title="devices",
-        help="serve: the virtual photodiode board",
+        help="serve: the virtual photodiode board, or an emulated Pico (--board rp2040)",
     )
     serve = sim_commands.add_parser(
         "serve",
@@ -312,7 +313,9 @@ def _build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--noise", choices=("off", "realistic"), default="off", help=NOISE_HELP)
     serve.add_argument("--bits", type=int, help="ADC bits (default: the noise model's, or 16)")
     serve.add_argument("--faults", help="fault plan, e.g. flip@5,late@9 (docs/links.md)")
+    add_emulated_pico_options(serve)
     serve.set_defaults(json=False)
+    add_firmware_parser(commands)
     return parser
 
 
@@ -838,6 +841,10 @@ def _devices(args) -> dict:
 
 
 def _sim(args) -> dict:
+    if args.board == "rp2040":
+        from dualpix.cli.pico import serve_emulated_pico
+
+        return serve_emulated_pico(args)
     from dualpix_sim.board import serve_main
     from dualpix_sim.faults import FaultSpecError
     from dualpix_sim.photodiode import SimUrlError
@@ -850,8 +857,15 @@ def _sim(args) -> dict:
     return {}
 
 
+def _firmware(args) -> dict:
+    from dualpix.cli.pico import write_firmware_uf2
+
+    return write_firmware_uf2(args)
+
+
 _COMMANDS = {
     "sim": _sim,
+    "firmware": _firmware,
     "align": _align,
     "devices": _devices,
     "calibrate": _calibrate,
