@@ -6,10 +6,10 @@ and scans at once (HELLO until the firmware answers, then a small scan of the vi
 The baseline, in the same run and alternating with it, is the same firmware as source files
 (what ``mpremote cp`` puts on a board), which MicroPython compiles at every boot.
 
-Targets: the UF2 boots to the firmware answering in under 5 s; every scan opened at enumeration
-completes (20 of 20). Times are wall-clock seconds on this machine: the emulator runs at a
-fraction of real time, so a real Pico boots several times faster. Prints a table, then one JSON
-line with every figure.
+Targets: the UF2 boots to the firmware's first frame (its boot INFO) in under 5 s from launch;
+every scan opened at enumeration completes (20 of 20). Times are wall-clock seconds on this
+machine: the emulator runs at a fraction of real time, so a real Pico boots several times
+faster. Prints a table, then one JSON line with every figure.
 
     python benchmarks/emulated_pico.py [--runs 20]
 """
@@ -56,10 +56,10 @@ def one_run(compiled: bool, folder: Path) -> dict:
         except DualpixError as error:
             print(f"  failed: {error}", file=sys.stderr)
             ok = False
-        answered = pico.first_output_s
+        first_frame = pico.first_output_s
         return {
             "enumerated_s": enumerated,
-            "answered_s": answered,
+            "first_frame_s": first_frame,
             "scan_s": time.monotonic() - started,
             "ok": ok,
             "resets": pico.resets,
@@ -77,6 +77,7 @@ def main() -> None:
         sys.exit(f"emulated Pico: {reason}")
     kinds = {"uf2 (.mpy)": True, "source (.py)": False}
     results = {name: [] for name in kinds}
+    start_load = os.getloadavg()
     with tempfile.TemporaryDirectory() as scratch:
         for run in range(args.runs):
             for name, compiled in kinds.items():
@@ -84,34 +85,37 @@ def main() -> None:
                 results[name].append(result)
                 print(f"run {run + 1} {name}: {result}", file=sys.stderr)
     load = os.getloadavg()
-    print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}, {os.cpu_count()} CPUs")
     print(
-        f"{'firmware as':<14} {'runs':>5} {'ok':>4} {'enumerated s':>13} {'answered s':>11} "
-        f"{'max answered':>13}"
+        f"load average {start_load[0]:.2f} at the start, {load[0]:.2f} {load[1]:.2f} "
+        f"{load[2]:.2f} at the end; {os.cpu_count()} CPUs"
+    )
+    print(
+        f"{'firmware as':<14} {'runs':>5} {'ok':>4} {'enumerated s':>13} {'first frame s':>14} "
+        f"{'max first frame':>16}"
     )
     figures = {}
     for name, runs in results.items():
-        answered = [r["answered_s"] for r in runs if r["answered_s"] is not None]
+        first = [r["first_frame_s"] for r in runs if r["first_frame_s"] is not None]
         row = {
             "runs": len(runs),
             "completed": sum(r["ok"] for r in runs),
             "enumerated_median_s": statistics.median(r["enumerated_s"] for r in runs),
-            "answered_median_s": statistics.median(answered) if answered else None,
-            "answered_max_s": max(answered) if answered else None,
+            "first_frame_median_s": statistics.median(first) if first else None,
+            "first_frame_max_s": max(first) if first else None,
         }
         figures[name] = row
         print(
             f"{name:<14} {row['runs']:>5} {row['completed']:>4} "
-            f"{row['enumerated_median_s']:>13.2f} {row['answered_median_s'] or 0:>11.2f} "
-            f"{row['answered_max_s'] or 0:>13.2f}"
+            f"{row['enumerated_median_s']:>13.2f} {row['first_frame_median_s'] or 0:>14.2f} "
+            f"{row['first_frame_max_s'] or 0:>16.2f}"
         )
     uf2 = figures["uf2 (.mpy)"]
-    verdict = uf2["answered_max_s"] is not None and uf2["answered_max_s"] < TARGET_BOOT_S
+    verdict = uf2["first_frame_max_s"] is not None and uf2["first_frame_max_s"] < TARGET_BOOT_S
     print(
-        f"target: boot to the firmware answering under {TARGET_BOOT_S} s: "
+        f"target: launch to the firmware's first frame (boot INFO) under {TARGET_BOOT_S} s: "
         f"{'met' if verdict else 'not met'}; scans completed {uf2['completed']}/{uf2['runs']}"
     )
-    print(json.dumps({"load": load, "figures": figures}))
+    print(json.dumps({"load_start": start_load, "load_end": load, "figures": figures}))
 
 
 if __name__ == "__main__":

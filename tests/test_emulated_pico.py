@@ -39,8 +39,10 @@ SCENE = "ascent"
 PLAN = ScanPlan((8, 8), 16, seed=4)
 DATASETS = ("dark", "flood", "positive", "negative")
 SETTINGS = "integration_us=1000&samples=4"
-PATIENT = f"{SETTINGS}&timeout_ms=500&retries=30"
-"""Connecting at enumeration: HELLO is tried until the firmware has booted (seconds here)."""
+RETRIES = 60
+PATIENT = f"{SETTINGS}&timeout_ms=500&retries={RETRIES}"
+"""Connecting at enumeration: HELLO is tried for 30 s, until the firmware has booted (2 to 8 s
+after launch here, more on a loaded machine)."""
 WAIT_S = 90.0
 PICO_CODES = 4096
 ADS_CODES = 32768
@@ -58,19 +60,25 @@ def _main_with(tmp_path, options: str):
     return path
 
 
-@pytest.fixture(scope="module")
+def _start(main=None, label=True, link=None, source=False, **options) -> EmulatedPico:
+    """An emulated Pico booting the firmware (with ``main``), started; its pty once USB
+    enumerated is ``.path``."""
+    screen = new_screen_name()
+    files = pico_image.firmware_files(main=main, compiled=not source)
+    uf2 = pico_image.firmware_uf2(files, f"screen={screen} scale=1" if label else None)
+    pico = EmulatedPico(uf2, SCENE, screen=screen, link=link, **options)
+    pico.start()
+    return pico
+
+
+@pytest.fixture
 def picos():
-    """Start emulated Picos; every one is stopped (its Node process ended) afterwards."""
+    """Start emulated Picos; each is stopped (its Node process ended) after the test."""
     started = []
 
-    def start(main=None, label=True, link=None, source=False, **options):
-        screen = new_screen_name()
-        files = pico_image.firmware_files(main=main, compiled=not source)
-        uf2 = pico_image.firmware_uf2(files, f"screen={screen} scale=1" if label else None)
-        pico = EmulatedPico(uf2, SCENE, screen=screen, link=link, **options)
-        started.append(pico)
-        pico.start()
-        return pico
+    def start(**options):
+        started.append(_start(**options))
+        return started[-1]
 
     yield start
     for pico in started:
@@ -91,7 +99,7 @@ def virtual(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def at_enumeration(picos, tmp_path_factory):
+def at_enumeration(tmp_path_factory):
     """A scan started the moment the Pico's USB enumerated, and the sensor it used. The
     firmware is in as source files, as ``mpremote cp`` puts it: MicroPython compiles them at
     boot, so the host's HELLOs arrive while main.py is still importing."""
@@ -103,7 +111,7 @@ def at_enumeration(picos, tmp_path_factory):
         sensors.append(real(url, screen))
         return sensors[-1]
 
-    pico = picos(link=folder / "port", source=True)
+    pico = _start(link=folder / "port", source=True)
     scan_module.open_sensor = capture
     try:
         path = folder / "pico.h5"
@@ -112,6 +120,7 @@ def at_enumeration(picos, tmp_path_factory):
         )
     finally:
         scan_module.open_sensor = real
+        pico.stop()
     return path, summary, sensors[0], pico
 
 
@@ -251,7 +260,7 @@ def test_sim_serve_in_safe_mode_leaves_the_repl_with_ctrl_c_back(tmp_path):
 def test_ads1115_on_i2c0_measures_the_scene(picos, tmp_path, virtual):
     reference, step = virtual
     pico = picos(main=_main_with(tmp_path, 'sensor="ads1115"'))
-    url = f"serial://{pico.path}?{PATIENT}".replace("samples=4", "samples=1")  # I2C is slow
+    url = f"serial://{pico.path}?{PATIENT}"
     scan_single_pixel(PLAN, url, "offscreen", tmp_path / "ads.h5", progress=False)
     with h5py.File(tmp_path / "ads.h5") as handle:
         assert handle.attrs["sensor_adc_bits"] == 15
@@ -271,7 +280,7 @@ def test_the_uf2_from_dualpix_firmware_boots_to_the_firmware(tmp_path, capsys):
     assert sorted(os.listdir(tmp_path)) == ["dualpix-pico.uf2"]  # written under a temporary name
     assert report["bytes"] == out.stat().st_size
     with EmulatedPico(out) as pico:
-        board = Board(SerialLink(pico.path), BoardSettings(timeout=0.5, retries=30))
+        board = Board(SerialLink(pico.path), BoardSettings(timeout=0.5, retries=RETRIES))
         try:
             board.connect()
             assert board.info["name"] == "dualpix Raspberry Pi Pico with RP2040"

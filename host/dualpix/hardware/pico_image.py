@@ -5,10 +5,10 @@ MicroPython's rp2 port (``_boot.py``) mounts littlefs v2 on ``rp2.Flash()``: on 
 that is flash offset 0xA0000 to the end, 352 blocks of 4096 bytes, programmed in 256-byte
 pages. The image holds ``main.py``, the ``dualpix_device`` package and optionally ``label.txt``.
 The package goes in precompiled by mpy-cross (bytecode ``.mpy`` version 6, what MicroPython
-1.22 and later load): the board then compiles nothing at boot, which takes it from power-on
-to answering the host in a third of the time (docs/hardware.md), with less RAM. The UF2 covers
-the whole filesystem area, so no block of an older filesystem on the board survives to confuse
-littlefs.
+1.22 and later load): the board then compiles nothing at boot, which shortens the time from
+USB enumeration to the firmware's first frame to a quarter (docs/performance.md) and spends
+no RAM on compiling. The UF2 covers the whole filesystem area, so no block of an older
+filesystem on the board survives to confuse littlefs.
 """
 
 import hashlib
