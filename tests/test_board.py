@@ -265,6 +265,24 @@ def test_boot_info_during_the_handshake_costs_no_retry():
         board.close()
 
 
+def test_a_board_slow_to_boot_answers_every_hello_late_and_that_is_no_reboot():
+    """Opened while still booting (as at USB enumeration), a board answers every HELLO it was
+    sent once it runs: only event 0 is a boot INFO, the others are late answers."""
+    script = [
+        (hello(0), SILENCE),
+        (hello(1), SILENCE),
+        (hello(2), info(0, "dualpix boot") + info(0) + info(1)),
+        (configure(3), config(3) + info(2)),  # the last answer comes once configured
+        (measure(4, 5), result(4, 5)),
+    ]
+    with expected_protocol(script) as link:
+        board = Board(link, FAST)
+        board.connect()
+        assert board.measure(5, P.HALF_POSITIVE).seq == 4
+        assert (board.stats.reboots, board.stats.late, board.stats.duplicates) == (0, 2, 1)
+        board.close()
+
+
 def test_no_answer_fails_with_one_line_naming_the_port_and_stays_failed():
     settings = BoardSettings(timeout=0.03, retries=2)
     script = [

@@ -136,6 +136,8 @@ def test_a_scan_opened_at_usb_enumeration_connects_and_completes(at_enumeration)
     # HELLO (0x03 in its frame) reaching main.py before Ctrl-C was off would have killed it
     assert sensor.stats.timeouts >= 1
     assert sensor.stats.reconnects == 0 and pico.boots == 1 and pico.resets == 0
+    # the booting firmware then answered every HELLO it had been sent: late answers, not reboots
+    assert sensor.stats.late >= 1 and sensor.stats.reboots == 0
     attrs = read_acquisition(path).attrs
     assert attrs["sensor_adc_bits"] == 12
     assert attrs["sensor_board"].startswith("dualpix Raspberry Pi Pico with RP2040 screen=")
@@ -287,3 +289,8 @@ def test_the_uf2_from_dualpix_firmware_boots_to_the_firmware(tmp_path, capsys):
             assert board.info["adc_bits"] == 12
         finally:
             board.close()
+
+
+def test_an_image_the_harness_cannot_load_stops_it_with_the_reason():
+    with pytest.raises(RuntimeError, match="block 0 is not a UF2 block"):
+        EmulatedPico(b"\x00" * 512).start()

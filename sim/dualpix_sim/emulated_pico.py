@@ -164,13 +164,16 @@ class EmulatedPico(ServesFromThread):
         self._log_thread.start()
 
     def start(self, timeout: float = ENUMERATE_TIMEOUT_S) -> str:
-        """Boot the chip and serve from a thread; the pty once USB enumerated."""
+        """Boot the chip and serve from a thread; the pty once USB enumerated (an error with
+        the harness's last words if it does not, or exits first)."""
         self.launch()
         self._thread = threading.Thread(target=self.serve, name="emulated-pico", daemon=True)
         self._thread.start()
-        if not self.enumerated.wait(timeout):
-            self.stop()
-            raise TimeoutError(f"the emulated Pico's USB did not enumerate: {self.last_log()}")
+        deadline = time.monotonic() + timeout
+        while not self.enumerated.wait(0.1):
+            if not self._thread.is_alive() or time.monotonic() > deadline:
+                self.stop()
+                raise RuntimeError(f"the emulated Pico's USB did not enumerate: {self.last_log()}")
         return self.path
 
     def close(self) -> None:

@@ -443,6 +443,11 @@ class Board:
                 f"({P.ERROR_NAMES.get(code, code)}: {item.text}); check the URL's settings"
             )
         if item.type == P.INFO and not (answer == P.INFO and seq in attempts):
+            if seq != 0:
+                # a board's boot INFO is always its event 0: this one answers a HELLO the host
+                # gave up on (a board that was slow to boot answers every HELLO it was sent)
+                self._note_old(seq)
+                return None
             # a boot INFO (or a second answer to a HELLO, as the boot INFO's event number 0
             # can be taken for the answer to a HELLO numbered 0)
             if self._configured:
