@@ -79,7 +79,7 @@ def missing_reason() -> str | None:
     if shutil.which("node") is None:
         return "Node.js is not installed (apt-get install nodejs npm)"
     if not (HARNESS / "node_modules" / "rp2040js" / "package.json").is_file():
-        return f"rp2040js is not installed (run npm ci in {HARNESS.name}/ of dualpix_sim)"
+        return f"rp2040js is not installed (run npm ci in {HARNESS})"
     return None
 
 
