@@ -77,8 +77,12 @@ def firmware_files(
 def compile_mpy(source: Path, name: str, scratch: Path) -> bytes:
     """``source`` compiled by mpy-cross, checked to be the bytecode version the stock
     MicroPython loads (bytecode only: no native code, so the sub-version does not matter)."""
-    import mpy_cross
-
+    try:
+        import mpy_cross
+    except ImportError:
+        raise DualpixError(
+            "mpy-cross is not installed: pip install mpy-cross (or give --source for .py files)"
+        ) from None
     out = scratch / (source.stem + ".mpy")
     command = [mpy_cross.mpy_cross, f"-march={MPY_ARCH}", "-s", name, "-o", str(out), str(source)]
     mpy_cross.fix_perms()
@@ -97,7 +101,10 @@ def compile_mpy(source: Path, name: str, scratch: Path) -> bytes:
 
 def littlefs_image(files: dict[str, bytes]) -> bytes:
     """A littlefs v2.0 image of the rp2 port's filesystem holding ``files``."""
-    from littlefs import LittleFS, LittleFSError
+    try:
+        from littlefs import LittleFS, LittleFSError
+    except ImportError:
+        raise DualpixError("littlefs-python is missing: pip install littlefs-python") from None
 
     fs = LittleFS(
         block_size=FS_BLOCK_SIZE,
