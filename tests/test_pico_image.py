@@ -92,6 +92,8 @@ def test_a_changed_stock_image_is_refused(tmp_path):
         (["firmware", "uf2", "--out", "missing/x.uf2"], "does not exist"),
         (["sim", "serve", "--board", "rp2040", "--bits", "12"], "the RP2040's ADC has 12 bits"),
         (["sim", "serve", "--board", "rp2040", "--faults", "flip@3"], "takes hang@N"),
+        (["sim", "serve", "--board", "rp2040", "--faults", "hang@0"], "N from 1"),
+        (["sim", "serve", "--safe-mode"], "--safe-mode: for the emulated Pico"),
     ],
 )
 def test_bad_options_are_one_line(argv, message, tmp_path, capsys, monkeypatch):

@@ -10,7 +10,11 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from dualpix.cli.pico import add_emulated_pico_options, add_firmware_parser
+from dualpix.cli.pico import (
+    add_emulated_pico_options,
+    add_firmware_parser,
+    refuse_emulated_pico_options,
+)
 from dualpix.errors import DualpixError
 
 
@@ -845,6 +849,7 @@ def _sim(args) -> dict:
         from dualpix.cli.pico import serve_emulated_pico
 
         return serve_emulated_pico(args)
+    refuse_emulated_pico_options(args)
     from dualpix_sim.board import serve_main
     from dualpix_sim.faults import FaultSpecError
     from dualpix_sim.photodiode import SimUrlError

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from dualpix.errors import DualpixError
 
-HANG_FAULT = re.compile(r"hang@(\d+)")
+HANG_FAULT = re.compile(r"hang@([1-9]\d*)")
 
 
 def add_firmware_parser(commands) -> None:
@@ -64,6 +64,14 @@ def add_emulated_pico_options(serve) -> None:
     serve.add_argument("--safe-mode", action="store_true", help="rp2040: GP14 held low")
 
 
+def refuse_emulated_pico_options(args) -> None:
+    """The virtual board has no UF2 and no safe-mode pin: say so rather than ignore them."""
+    options = (("--uf2", args.uf2), ("--safe-mode", args.safe_mode))
+    given = [flag for flag, value in options if value]
+    if given:
+        raise DualpixError(f"{' and '.join(given)}: for the emulated Pico; add --board rp2040")
+
+
 def serve_emulated_pico(args) -> dict:
     """An emulated Pico booting ``--uf2``, or a UF2 made now whose label names a fresh virtual
     screen (so the host publishes its frames there) with scale 1: readings stay ADC codes."""
@@ -80,8 +88,8 @@ def serve_emulated_pico(args) -> dict:
         match = HANG_FAULT.fullmatch(args.faults)
         if match is None:
             raise DualpixError(
-                f"--faults {args.faults!r}: the emulated Pico takes hang@N (its N-th ADC "
-                "conversion never ends, so its watchdog resets it)"
+                f"--faults {args.faults!r}: the emulated Pico takes hang@N, N from 1 (its N-th "
+                "ADC conversion never ends, so its watchdog resets it)"
             )
         hang = int(match.group(1))
     screen = new_screen_name()
