@@ -37,6 +37,8 @@ let hangAdcAt = options.hang_adc ?? null; // a fault: this ADC conversion never 
 let adcReads = 0;
 let volts = 0;
 let chip = null;
+let clock = null; // the chip's simulation clock
+let resetting = false; // the watchdog fired: boot a fresh chip after this slice
 let outQueue = [];
 let heldRead = null;
 
@@ -208,22 +210,20 @@ function boot() {
   const watchdog = mcu.peripherals[WATCHDOG_BASE];
   watchdog.onWatchdogTrigger = () => {
     watchdog.writeUint32(WATCHDOG_CTRL, 0);
-    chip.resetting = true;
+    resetting = true;
   };
   heldRead = null;
   outQueue = [];
   chip = mcu;
-  chip.clockSource = simulator.clock;
-  chip.resetting = false;
+  clock = simulator.clock;
+  resetting = false;
 }
 
 function run() {
-  const mcu = chip;
-  const clock = mcu.clockSource;
-  const core = mcu.core;
+  const core = chip.core;
   const end = performance.now() + SLICE_MS;
-  while (!mcu.resetting && performance.now() < end) {
-    for (let i = 0; i < 20000 && !mcu.resetting; i++) {
+  while (!resetting && performance.now() < end) {
+    for (let i = 0; i < 20000 && !resetting; i++) {
       if (core.waiting) {
         const nanos = clock.nanosToNextAlarm;
         clock.tick(nanos);
@@ -233,7 +233,7 @@ function run() {
       }
     }
   }
-  if (mcu.resetting) {
+  if (resetting) {
     send('R');
     boot();
   }
