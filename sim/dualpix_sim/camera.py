@@ -9,8 +9,16 @@ import re
 
 import numpy as np
 
-from dualpix_sim.display import DISPLAY_FIELDS, DisplayModel, VirtualDisplay, take_display
+from dualpix_sim.display import (
+    DISPLAY_FIELDS,
+    PLANE_FIELDS,
+    DisplayModel,
+    PlaneTiming,
+    VirtualDisplay,
+    take_display,
+)
 from dualpix_sim.photodiode import (
+    PLANE_CONFLICT,
     PhotodiodeModel,
     RepeatCounter,
     SimUrlError,
@@ -19,6 +27,7 @@ from dualpix_sim.photodiode import (
     parse_number,
     parse_query,
     reject_unknown,
+    take_dlp,
     take_model,
 )
 from dualpix_sim.transport_scene import SCENES, make_scene
@@ -37,9 +46,14 @@ class SimCamera:
         model: PhotodiodeModel,
         seed: int = 0,
         display: VirtualDisplay | None = None,
+        planes: PlaneTiming | None = None,
     ):
         self.scene = scene
         self.screen = screen
+        self.planes = planes
+        """the DLP the screen's packed frames play on (:meth:`measure_planes`), or None"""
+        if planes is not None and display is not None and display.model.paced:
+            raise SimUrlError(PLANE_CONFLICT)
         self.model = model
         self.seed = seed
         self.display = display or VirtualDisplay(DisplayModel(), seed)
@@ -57,13 +71,33 @@ class SimCamera:
     def measure(self, pattern_index: int, half: str) -> np.ndarray:
         """The camera image (H, W) or (H, W, 3) for the displayed frame, float32."""
         cells = self.screen.placement.cell_means(self.screen.read_frame()).ravel()
-        cells = self.display.observe(*frame_clock(self.screen), cells) * self.exposure
+        cells = self.display.observe(*frame_clock(self.screen), cells)
+        repeat = self._repeat(pattern_index, half)
+        rng = noise_generator(self.model, self.seed, pattern_index, half, repeat)
+        return self._image(cells, rng)
+
+    def measure_planes(self, tags):
+        """One image per bit plane of the packed frame shown now (triggered at each plane's
+        edge): ``tags`` holds (pattern index, half) per plane, None for a plane not read. An
+        image's levels are a frame's of the same grid, its photons the plane's share. Returns a
+        function that gives the images, as :meth:`SimPhotodiode.measure_planes`."""
+        planes = self.screen.read_planes()[: len(tags)]
+        share = self.planes.photon_share
+        images = []
+        for plane, tag in zip(planes, tags, strict=True):
+            if tag is not None:
+                cells = self.screen.placement.cell_means(plane).ravel()
+                rng = noise_generator(self.model, self.seed, *tag)
+                images.append(self._image(cells, rng, share))
+        return lambda: images
+
+    def _image(self, cells: np.ndarray, rng, share: float = 1.0) -> np.ndarray:
+        """T l for the cells' light at this exposure, through the detector model."""
+        cells = cells * self.exposure
         light = np.stack(
             [self.scene.render(cells, channel=c) for c in range(self.scene.channels)], axis=-1
         )
-        repeat = self._repeat(pattern_index, half)
-        rng = noise_generator(self.model, self.seed, pattern_index, half, repeat)
-        image = self.model.reading(light, self.full_scale, rng)
+        image = self.model.reading(light, self.full_scale, rng, share)
         return image.reshape(self.shape).astype(np.float32)
 
     def set_exposure(self, multiplier: float) -> float:
@@ -101,7 +135,8 @@ def open_sim_camera(query: str, screen) -> SimCamera:
         raise SimUrlError(f"camera://sim colour={colour!r} must be 0 or 1")
     model, seed = take_model(params, "camera://sim", REALISTIC_CAMERA)
     display = take_display(params, "camera://sim", parse_number, seed)
-    own = ("scene", "camera", "blur", "interreflection", "colour", *DISPLAY_FIELDS)
+    planes = take_dlp(params, "camera://sim", screen)
+    own = ("scene", "camera", "blur", "interreflection", "colour", *DISPLAY_FIELDS, *PLANE_FIELDS)
     reject_unknown(params, "camera://sim", own)
     try:
         scene = make_scene(
@@ -114,7 +149,7 @@ def open_sim_camera(query: str, screen) -> SimCamera:
         )
     except ValueError as error:
         raise SimUrlError(f"camera://sim: {error}") from None
-    return SimCamera(scene, screen, model, seed, display)
+    return SimCamera(scene, screen, model, seed, display, planes)
 
 
 def _size(text: str) -> tuple[int, int]:

@@ -13,6 +13,12 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 DISPLAY_FIELDS = ("fps", "latency", "jitter", "settle")
+PLANE_FIELDS = ("exposure_us", "dark_us")
+"""a simulated DLP's plane timing, as URL parameters of the sensor that watches it"""
+REFERENCE_EXPOSURE_S = 1 / 60
+"""the exposure ``photons=`` is counted over: one frame of a 60 Hz projector"""
+DEFAULT_VIDEO_RATE = 60.0
+"""video frames per second of a bit-plane projector without ``clock=`` (HDMI's usual rate)"""
 
 
 @dataclass(frozen=True)
@@ -31,6 +37,11 @@ class DisplayModel:
     @property
     def timed(self) -> bool:
         return self.latency > 0 or self.jitter > 0 or self.settle > 0
+
+    @property
+    def paced(self) -> bool:
+        """Whether any of the model is on: a frame-by-frame display's, not a DLP's planes'."""
+        return self.timed or self.fps > 0
 
 
 class VirtualDisplay:
@@ -93,3 +104,72 @@ def take_display(params: dict[str, str], where: str, parse_number, seed: int) ->
         if f.name in params
     }
     return VirtualDisplay(DisplayModel(**given), seed)
+
+
+@dataclass(frozen=True)
+class PlaneTiming:
+    """A DLP in video pattern mode: each video frame's ``planes`` bit planes shown one after
+    another, each for 1/(rate · planes) of the frame, with a trigger edge at each plane's start.
+
+    Within its period a plane is lit for ``exposure_us`` and dark for ``dark_us`` (the mirrors'
+    reset and the LED's switching, as TI's pattern sequences allow); 0 exposure means the whole
+    period less the dark time. A reading triggered by a plane's edge integrates that plane: its
+    level is the plane's light (an amplifier's output follows intensity), its photons scale
+    with the exposure.
+    """
+
+    rate: float
+    planes: int
+    exposure_us: float = 0.0
+    dark_us: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (self.rate > 0 and self.planes >= 1):
+            raise ValueError(f"a DLP needs a frame rate > 0 and planes >= 1, not {self}")
+        period_us = 1e6 * self.period
+        if self.exposure_us + self.dark_us > period_us * (1 + 1e-9) or self.dark_us >= period_us:
+            raise ValueError(
+                f"plane exposure_us={self.exposure_us:g} plus dark_us={self.dark_us:g} do not "
+                f"fit the plane period of {period_us:.1f} us ({self.planes} planes at "
+                f"{self.rate:g} Hz); shorten them"
+            )
+
+    @property
+    def period(self) -> float:
+        """Seconds from one plane's trigger edge to the next."""
+        return 1.0 / (self.rate * self.planes)
+
+    @property
+    def exposure(self) -> float:
+        """Seconds each plane is lit."""
+        return self.exposure_us / 1e6 if self.exposure_us else self.period - self.dark_us / 1e6
+
+    @property
+    def photon_share(self) -> float:
+        """A plane's photons as a share of a 1/60 s frame's (1/24 for 24 planes at 60 Hz)."""
+        return self.exposure / REFERENCE_EXPOSURE_S
+
+    def edges(self, shown_at: float) -> list[float]:
+        """The trigger edge of each plane of a frame that reached the display at ``shown_at``."""
+        return [shown_at + i * self.period for i in range(self.planes)]
+
+
+def take_planes(params: dict[str, str], where: str, parse_number, screen) -> PlaneTiming | None:
+    """Remove the plane timing from a URL's ``params``; the DLP the sensor watches, or None
+    when the screen shows one frame per video frame (then the timing must not be given)."""
+    given = {
+        name: parse_number(params.pop(name), name, float, where)
+        for name in PLANE_FIELDS
+        if name in params
+    }
+    planes = int(getattr(screen, "bitplanes", 0) or 0)
+    if not planes:
+        if given:
+            raise ValueError(
+                f"{where} {', '.join(given)}: plane timing needs a bit-plane projector "
+                "(bitplanes=N in --projector)"
+            )
+        return None
+    settings = getattr(screen, "settings", None)
+    rate = float(getattr(settings, "clock", 0.0) or DEFAULT_VIDEO_RATE)
+    return PlaneTiming(rate, planes, **given)

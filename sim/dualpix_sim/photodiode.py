@@ -11,7 +11,15 @@ from urllib.parse import unquote
 
 import numpy as np
 
-from dualpix_sim.display import DISPLAY_FIELDS, DisplayModel, VirtualDisplay, take_display
+from dualpix_sim.display import (
+    DISPLAY_FIELDS,
+    PLANE_FIELDS,
+    DisplayModel,
+    PlaneTiming,
+    VirtualDisplay,
+    take_display,
+    take_planes,
+)
 from dualpix_sim.scenes import fit_to_region, load_scene
 
 HALVES = {"positive": 0, "negative": 1, "dark": 2, "flood": 3}
@@ -32,7 +40,7 @@ class PhotodiodeModel:
     ambient: float = 0.0
     """light that does not come from the projector, in cell units"""
     photons: float = 0.0
-    """photoelectrons per cell unit of light; 0 turns shot noise off"""
+    """photoelectrons per cell unit of light in 1/60 s (one 60 Hz frame); 0: no shot noise"""
     read: float = 0.0
     """read noise, standard deviation in output units"""
     bits: int = 0
@@ -45,12 +53,18 @@ class PhotodiodeModel:
         """A plausible photodiode, TIA and 12-bit ADC: offset, ambient, shot and read noise."""
         return cls(dark=40.0, ambient=20.0, photons=200.0, read=1.0, bits=12)
 
-    def reading(self, light, full_scale: float, rng: np.random.Generator | None):
+    def reading(
+        self, light, full_scale: float, rng: np.random.Generator | None, exposure: float = 1.0
+    ):
         """ADC readings for ``light`` cell units from the projector: a scalar or an array
-        (one value per camera pixel), noise drawn independently for each."""
+        (one value per camera pixel), noise drawn independently for each. ``exposure`` is the
+        reading's share of a 1/60 s frame: the level is the light's intensity whatever it is
+        (as an amplifier's output), the photons counted scale with it (a 1/1440 s bit plane
+        collects 1/24 of a frame's, so more shot noise); read noise is per reading."""
         total = np.asarray(light, dtype=np.float64) + self.ambient
-        if rng is not None and self.photons > 0:
-            total = rng.poisson(np.maximum(total, 0.0) * self.photons) / self.photons
+        photons = self.photons * exposure
+        if rng is not None and photons > 0:
+            total = rng.poisson(np.maximum(total, 0.0) * photons) / photons
         value = self.gain * total + self.dark
         if rng is not None and self.read > 0:
             value = value + rng.normal(0.0, self.read, size=np.shape(value))
@@ -117,11 +131,16 @@ class SimPhotodiode:
         display: VirtualDisplay | None = None,
         repeats: bool = False,
         sync: bool = False,
+        planes: PlaneTiming | None = None,
     ):
         """``repeats``: number back-to-back readings of one frame (the scan's ``--repeats``);
         off for the virtual board, whose retries must read exactly what the first try did.
-        ``sync``: a second detector on the projector's sync patch (``sync_level``)."""
+        ``sync``: a second detector on the projector's sync patch (``sync_level``).
+        ``planes``: the DLP the screen's packed frames play on (:meth:`measure_planes`)."""
         self.screen = screen
+        self.planes = planes
+        if planes is not None and (sync or (display is not None and display.model.paced)):
+            raise SimUrlError(PLANE_CONFLICT)
         self.sync_detector = sync
         self.sync_region = getattr(screen, "sync_region", None) if sync else None
         if sync and self.sync_region is None:
@@ -167,6 +186,23 @@ class SimPhotodiode:
         rng = noise_generator(self.model, self.seed, pattern_index, half, repeat)
         return float(self.model.reading(light, self.full_scale, rng))
 
+    def measure_planes(self, tags):
+        """One reading per bit plane of the packed frame shown now, triggered by each plane's
+        edge: ``tags`` holds (pattern index, half) per plane in display order, None for a plane
+        not read. A plane's level is what a frame of the same grid reads; its photons are the
+        plane exposure's share (noise keyed by (seed, pattern, half) as frame by frame).
+        Returns a function that gives the readings (a real board's come once the planes are
+        over: the caller asks after showing the next frame)."""
+        lights = plane_lights(self.screen, self._reflectance, len(tags)) * self._per_cell
+        share = self.planes.photon_share
+        out = []
+        for light, tag in zip(lights, tags, strict=True):
+            if tag is None:
+                continue
+            rng = noise_generator(self.model, self.seed, *tag)
+            out.append(float(self.model.reading(float(light), self.full_scale, rng, share)))
+        return lambda: out
+
     def describe(self) -> dict:
         return {"kind": "sim-photodiode", "full_scale": self.full_scale}
 
@@ -184,9 +220,34 @@ def open_sim_photodiode(query: str, screen) -> SimPhotodiode:
         raise SimUrlError(f"sim:// sync={sync!r} must be 0 or 1 (a detector on the sync patch)")
     model, seed = take_model(params, "sim://", PhotodiodeModel.realistic())
     display = take_display(params, "sim://", parse_number, seed)
-    reject_unknown(params, "sim://", ("scene", "channel", "sync", *DISPLAY_FIELDS))
+    planes = take_dlp(params, "sim://", screen)
+    reject_unknown(params, "sim://", ("scene", "channel", "sync", *DISPLAY_FIELDS, *PLANE_FIELDS))
     scene = load_scene(scene, channel)
-    return SimPhotodiode(scene, screen, model, seed, display, repeats=True, sync=sync == "1")
+    return SimPhotodiode(
+        scene, screen, model, seed, display, repeats=True, sync=sync == "1", planes=planes
+    )
+
+
+PLANE_CONFLICT = (
+    "a bit-plane projector's planes are read at the DLP's trigger edges: fps, latency, jitter, "
+    "settle and sync do not apply to them; leave them out (the projector's clock= paces it)"
+)
+
+
+def take_dlp(params: dict[str, str], where: str, screen) -> PlaneTiming | None:
+    """The simulated DLP a sensor on ``screen`` watches (``exposure_us``, ``dark_us``)."""
+    try:
+        return take_planes(params, where, parse_number, screen)
+    except ValueError as error:
+        raise SimUrlError(str(error)) from None
+
+
+def plane_lights(screen, weights: np.ndarray, count: int) -> np.ndarray:
+    """Σ plane · weights for the first ``count`` bit planes on ``screen``: the light each plane
+    of the packed frame shown sends through ``weights`` (a frame-sized array), float64."""
+    # the product and sum a grey frame of the same grid gets, element for element, so a plane
+    # and a frame read the same bits (and no BLAS: its threads fight the GL driver's)
+    return np.array([np.multiply(plane, weights).sum() for plane in screen.read_planes()[:count]])
 
 
 def frame_clock(screen) -> tuple[int, float]:

@@ -6,6 +6,7 @@ saturated readings, and warnings from the flood check as they happen.
 """
 
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -13,6 +14,7 @@ import numpy as np
 from dualpix.acquisition.flood_monitor import FloodMonitor
 from dualpix.acquisition.interrupts import stop_on_signals
 from dualpix.acquisition.sync_monitor import SyncMonitor, watches_sync
+from dualpix.errors import DualpixError
 from dualpix.hardware.interfaces import saturation_level_of
 from dualpix.patterns import halves, unpack_signs
 
@@ -23,9 +25,20 @@ class LoopReport:
     saturated: int = 0
     """readings (after averaging repeats) at the sensor's saturation level"""
     suspect: int = 0
+    remeasured: int = 0
+    """bit-plane video frames shown and measured again (the sensor missed or gained a trigger)"""
     sync_mismatches: int | None = None
     """patterns read while another frame's sync patch was up; None: no sync patch checked"""
     warnings: list[str] = field(default_factory=list)
+
+
+FRAME_ATTEMPTS = 8
+"""tries at one bit-plane video frame before the scan stops"""
+_LOST_PLANES = (
+    f"{FRAME_ATTEMPTS} tries in a row at one video frame lost plane readings (missed or extra "
+    "trigger edges); check the DLP's trigger output and its wiring to the sensor "
+    "(docs/hardware.md); the file keeps the patterns measured so far"
+)
 
 
 class ScanLoop:
@@ -57,15 +70,17 @@ class ScanLoop:
         ]
         total = writer.count + writer.validation_count
         started, first_index = time.perf_counter(), writer.completed + writer.validation_completed
+
+        def done(index: int) -> None:
+            rate = (index + 1 - first_index) / (time.perf_counter() - started)
+            bar(index + 1, total, self._status(rate))
+
+        scan = self._planes if self.projector.bitplanes else self._frames
         with stop_on_signals() as stop:
             try:
-                for record, first, done, packed in work:
-                    for offset, row in enumerate(_rows(packed, done, self.pixels), start=done):
-                        if stop.requested:
-                            break
-                        self._pattern(record, first + offset, row, bar)
-                        rate = (first + offset + 1 - first_index) / (time.perf_counter() - started)
-                        bar(first + offset + 1, total, self._status(rate))
+                for record, first, start, packed in work:
+                    patterns = enumerate(_rows(packed, start, self.pixels), start=first + start)
+                    scan(record, patterns, stop, bar, done)
             except KeyboardInterrupt:
                 stop.requested = True
         self.report.interrupted = stop.requested
@@ -82,10 +97,63 @@ class ScanLoop:
     def pixels(self) -> int:
         return self.grid_shape[0] * self.grid_shape[1]
 
-    def _pattern(self, record, index: int, row: np.ndarray, bar) -> None:
-        positive, negative = halves(row, self.grid_shape)
-        up = self._measure(positive, index, "positive")
-        down = self._measure(negative, index, "negative")
+    def _frames(self, record, patterns, stop, bar, done) -> None:
+        """Frame by frame: each half shown, waited for and read on its own."""
+        for index, row in patterns:
+            if stop.requested:
+                return
+            positive, negative = halves(row, self.grid_shape)
+            up = self._measure(positive, index, "positive")
+            down = self._measure(negative, index, "negative")
+            self._store(record, index, up, down, bar)
+            done(index)
+
+    def _planes(self, record, patterns, stop, bar, done) -> None:
+        """Bit planes: the halves in order, ``bitplanes`` of them per packed video frame, each
+        read at its plane's trigger edge. A frame's readings are taken once the next frame is
+        up (its last plane ends when the next frame begins), so the display never waits for
+        them. A pattern is stored once both its halves are read (with an odd plane count they
+        may be in two frames); a stop comes between frames."""
+        per_frame = self.projector.bitplanes
+        queue: deque[tuple[np.ndarray, tuple[int, str]]] = deque()
+        ups: dict[int, object] = {}
+        patterns = iter(patterns)
+        shown = None
+        """the frame on display and the function that gives its readings once it is over"""
+        failures = 0
+        while True:
+            while len(queue) < per_frame and (item := next(patterns, None)) is not None:
+                index, row = item
+                positive, negative = halves(row, self.grid_shape)
+                queue += [(positive, (index, "positive")), (negative, (index, "negative"))]
+            frame = None
+            if queue and not stop.requested:
+                frame = [queue.popleft() for _ in range(min(per_frame, len(queue)))]
+                self.projector.show_planes([grid for grid, _ in frame])
+                readings = self.sensor.measure_planes([tag for _, tag in frame])
+            if shown is not None:
+                values = shown[1]()
+                if values is None:  # not provably its planes': both frames again, in order
+                    failures += 1
+                    self.report.remeasured += 1
+                    if failures >= FRAME_ATTEMPTS:
+                        raise DualpixError(_LOST_PLANES)
+                    queue.extendleft(reversed(shown[0] + (frame or [])))
+                    shown = None
+                    continue
+                failures = 0
+                for (_, (pattern, half)), value in zip(shown[0], values, strict=True):
+                    self._check_saturation(value)
+                    if half == "positive":
+                        ups[pattern] = value
+                    else:
+                        self._store(record, pattern, ups.pop(pattern), value, bar)
+                        done(pattern)
+            if frame is None:
+                return
+            shown = (frame, readings)
+
+    def _store(self, record, index: int, up, down, bar) -> None:
         record(up, down)
         warned = len(self.flood_monitor.warnings)
         self.flood_monitor.add(index, up, down)
@@ -101,9 +169,12 @@ class ScanLoop:
             time.sleep(self.options.wait)
         readings = [self._read(index, half) for _ in range(self.options.repeats)]
         value = readings[0] if len(readings) == 1 else np.mean(readings, axis=0)
+        self._check_saturation(value)
+        return value
+
+    def _check_saturation(self, value) -> None:
         if self.saturation and np.max(value) >= self.saturation:
             self.report.saturated += 1
-        return value
 
     def _read(self, index: int, half: str):
         """One reading, and the sync detector's with it where there is one."""

@@ -402,6 +402,7 @@ def _scan(args) -> dict:
         "saturated": summary.loop.saturated,
         "suspect": summary.loop.suspect,
         "sync_mismatches": summary.loop.sync_mismatches,
+        "remeasured": summary.loop.remeasured,
         "dropped": summary.frames.dropped,
         "frames": summary.frames.as_dict(),
         "warnings": summary.loop.warnings,

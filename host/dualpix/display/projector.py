@@ -26,7 +26,7 @@ from urllib.parse import parse_qsl
 import numpy as np
 
 from dualpix.display.bitplanes import MAX_PLANES, PLANE_BITS, plane_words, unpack_planes
-from dualpix.display.frame_timing import FrameTimer
+from dualpix.display.frame_timing import FrameTimer, SimulatedVsync
 from dualpix.display.gl import TexturedQuad
 from dualpix.errors import DualpixError
 from dualpix.patterns import Placement
@@ -242,8 +242,7 @@ class Projector:
         if self.bitplanes:
             raise DualpixError(
                 f"a bitplanes={self.bitplanes} projector shows packed frames (show_planes()), "
-                "not one grid per frame; bit-plane scans are not built yet: leave bitplanes "
-                "out of the projector spec"
+                "not one grid per frame"
             )
         grid = np.asarray(grid)
         if grid.shape != self.placement.grid_shape:
@@ -330,8 +329,8 @@ class Projector:
         if self.bitplanes:
             raise DualpixError(
                 f"a bitplanes={self.bitplanes} frame is bits, not one grey level per pixel: "
-                "read it with read_packed_frame() (the simulated DLP that shows its planes is "
-                "not built yet)"
+                "read it with read_packed_frame() or read_planes() (a simulated sensor reads "
+                "each plane at its trigger edge: measure_planes)"
             )
         height, width = self.frame_shape
         self._fbo.viewport = (0, 0, width, height)
@@ -383,3 +382,12 @@ class OffscreenProjector(Projector):
                 "install Mesa's EGL (Debian: libegl1 libgl1-mesa-dri)"
             ) from None
         super().__init__(ctx, frame_shape, settings or ProjectorSettings(), publish)
+        clock = self.settings.clock
+        self._vsync = SimulatedVsync(clock) if clock else None
+        """``clock=HZ``: a simulated video clock with no display (a DLP's 60 Hz input)"""
+        self.timer = FrameTimer(clock)
+
+    def _do_present(self) -> float:
+        """Finish drawing; with ``clock=HZ`` the frame is shown at the next tick of the clock."""
+        self._ctx.finish()
+        return self._vsync.wait() if self._vsync is not None else time.perf_counter()

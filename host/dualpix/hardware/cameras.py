@@ -14,7 +14,7 @@ import numpy as np
 
 from dualpix.errors import DualpixError
 from dualpix.hardware.hdr import HdrCamera, parse_exposures
-from dualpix.hardware.interfaces import Camera, ground_truth_of
+from dualpix.hardware.interfaces import Camera, ground_truth_of, reads_planes
 from dualpix.io.images import load_image
 
 FOLDER_SUFFIXES = (".npy", ".tif", ".tiff", ".png")
@@ -231,6 +231,24 @@ class IntegratedCamera:
 
     def measure(self, pattern_index: int, half: str) -> float:
         return float(np.sum(self.camera.measure(pattern_index, half), dtype=np.float64))
+
+    def __getattr__(self, name: str):
+        """``measure_planes`` where the camera reads bit planes (a simulated one), summed like
+        ``measure``; otherwise the attribute is missing, as on the camera."""
+        if name != "measure_planes" or not reads_planes(self.camera):
+            raise AttributeError(name)
+        camera = self.camera
+
+        def measure_planes(tags):
+            images = camera.measure_planes(tags)
+
+            def readings():
+                got = images()
+                return None if got is None else [float(np.sum(i, dtype=np.float64)) for i in got]
+
+            return readings
+
+        return measure_planes
 
     def ground_truth(self) -> dict[str, np.ndarray]:
         """A simulated camera's dual photograph Tᵀ1 is exactly this detector's image."""

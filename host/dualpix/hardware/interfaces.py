@@ -6,6 +6,7 @@ optional capability as a small runtime-checkable protocol, read through the help
 that no caller guesses at attribute names.
 """
 
+from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -73,6 +74,24 @@ class WatchesSyncPatch(Protocol):
 
     sync_detector: bool
     sync_level: float | None
+
+
+@runtime_checkable
+class ReadsPlanes(Protocol):
+    """A sensor triggered by a DLP's planes: ``measure_planes(tags)``, called right after a
+    packed frame is shown, reads each of its bit planes at its trigger edge, ``tags`` holding
+    (pattern index, half) per plane in display order (None: a plane not read). It returns a
+    function, called once the planes are over (after the next frame is shown: a frame's last
+    plane ends when the next frame begins), that gives the readings of the tagged planes in
+    order, or None when it cannot prove which plane each reading belongs to (a missed or extra
+    trigger edge): the frame must be shown and measured again."""
+
+    def measure_planes(self, tags: list) -> Callable[[], list | None]: ...
+
+
+def reads_planes(device: object) -> bool:
+    """Whether the device reads bit planes at their trigger edges."""
+    return isinstance(device, ReadsPlanes)
 
 
 def ground_truth_of(device: object) -> dict[str, np.ndarray]:
