@@ -46,14 +46,15 @@ def _all_rows(text: str, header: str) -> list[list[str]]:
     return out
 
 
-def _fields(cell: str) -> tuple[tuple[str, ...], str | None]:
+def _fields(cell: str) -> tuple[tuple[str, ...], str | None, str | None]:
     if cell == "(none)":
-        return (), None
+        return (), None, None
     names = [name.strip() for name in cell.split(",")]
-    text = None
-    if names[-1].endswith("(text)"):
-        text = names.pop()[: -len("(text)")].strip()
-    return tuple(names), text
+    tails = {"(text)": None, "(uint32s)": None}
+    for tail in tails:
+        if names[-1].endswith(tail):
+            tails[tail] = names.pop()[: -len(tail)].strip()
+    return tuple(names), tails["(text)"], tails["(uint32s)"]
 
 
 def test_message_table_matches_the_schemas_both_ways() -> None:
@@ -61,7 +62,9 @@ def test_message_table_matches_the_schemas_both_ways() -> None:
     documented = {}
     for name, mtype, direction, fmt, fields, _answer in rows:
         documented[name] = (int(mtype, 16), direction, fmt.strip("`"), _fields(fields))
-    in_code = {s.name: (s.type, s.direction, s.format, (s.fields, s.text)) for s in P.MESSAGES}
+    in_code = {
+        s.name: (s.type, s.direction, s.format, (s.fields, s.text, s.values)) for s in P.MESSAGES
+    }
     assert documented == in_code
 
 

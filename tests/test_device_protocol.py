@@ -46,14 +46,17 @@ def test_cobs_vectors(vector: dict) -> None:
 @pytest.mark.parametrize("vector", VECTORS["frames"], ids=lambda v: v["name"])
 def test_frame_vectors(vector: dict) -> None:
     wire = bytes.fromhex(vector["wire"])
-    assert P.encode(vector["type"], vector["seq"], _fields(vector), vector.get("text")) == wire
+    values = vector.get("values")
+    fields = _fields(vector)
+    assert P.encode(vector["type"], vector["seq"], fields, vector.get("text"), values) == wire
     (msg,) = P.Decoder().feed(wire)
     assert isinstance(msg, P.Message)
-    assert (msg.name, msg.seq, msg.fields, msg.text) == (
+    assert (msg.name, msg.seq, msg.fields, msg.text, msg.values) == (
         vector["type"],
         vector["seq"],
-        _fields(vector),
+        fields,
         vector.get("text"),
+        None if values is None else tuple(values),
     )
 
 
@@ -69,7 +72,8 @@ def test_bad_frame_vectors(vector: dict) -> None:
 @pytest.mark.parametrize("vector", VECTORS["unencodable"], ids=lambda v: v["name"])
 def test_unencodable_vectors(vector: dict) -> None:
     with pytest.raises(ValueError):
-        P.encode_values(vector["type"], vector["seq"], vector["fields"], vector.get("text"))
+        fields, text, values = vector["fields"], vector.get("text"), vector.get("values")
+        P.encode_values(vector["type"], vector["seq"], fields, text, values)
 
 
 def test_every_type_and_failure_kind_has_a_vector() -> None:

@@ -11,7 +11,8 @@
 - clock: ``ticks_us()``, ``ticks_diff(a, b)``, ``ticks_add(t, d)``, ``sleep_us(n)`` (on the
   board: the ``time`` module itself);
 - trigger: ``arm(edge, handler)`` and ``disarm()``, calling ``handler()`` on each edge (from an
-  IRQ), and an optional ``poll()`` that the loop calls each step (a polled pin); or None;
+  IRQ; a simulated trigger may pass the edge's tick, ``handler(tick)``), and an optional
+  ``poll()`` that the loop calls each step (a polled pin); or None;
 - link: ``read(n) -> bytes`` (at most n bytes that are already there, b"" when none; never
   blocks) and ``write(data)``;
 - watchdog: ``feed()``; or None.
@@ -34,6 +35,12 @@ SLEEP_CHUNK_US = 50000
 IDLE_US = 100
 ERROR_TEXT_MAX = 48
 TICK_MASK = 0xFFFFFFFF
+
+MIN_PLANE_RATE = 100000
+"""ADC samples per second that plane readings need: a DLP plane lasts 1/1440 s at 24 planes and
+60 Hz, so the Pico's 500 kS/s gives hundreds of samples in one; an ADS1115 (860/s) gives none."""
+BATCH_FLUSH_US = 20000
+"""A partial batch goes out once no edge came for this long (the projector stopped)."""
 
 DEFAULT_INTEGRATION_US = 1000
 DEFAULT_SETTLE_US = 0
@@ -97,6 +104,7 @@ class Firmware:
             P.STREAM_STOP: self._on_stream_stop,
             P.PING: self._on_ping,
             P.RESET: self._on_reset,
+            P.BATCH_START: self._on_batch_start,
         }
         self._last_tick = clock.ticks_us()
         self._time_us = 0
@@ -119,6 +127,9 @@ class Firmware:
         self._edges = 0
         self._edges_seen = 0
         self._edge_tick = 0
+        self._per_batch = 0
+        self._stream_id = 0
+        self._clear_batch()
         self._event_seq = 0
         self._decoder = P.Decoder()
         self._pending = []
@@ -221,9 +232,10 @@ class Firmware:
         except Exception:
             pass
 
-    def on_edge(self):
-        """Trigger IRQ handler: count the edge and note when it came; no allocation."""
-        self._edge_tick = self._clock.ticks_us()
+    def on_edge(self, tick=None):
+        """Trigger IRQ handler: count the edge and note when it came (``tick``, when the trigger
+        knows it better than the clock now); no allocation."""
+        self._edge_tick = self._clock.ticks_us() if tick is None else tick
         self._edges += 1
 
     # -- replies ---------------------------------------------------------------------------
@@ -233,8 +245,8 @@ class Firmware:
         self._event_seq = (seq + 1) % P.SEQ_MODULO
         return seq
 
-    def _send(self, mtype, seq, fields=(), text=None):
-        self._link.write(P.encode(mtype, seq, fields, text))
+    def _send(self, mtype, seq, fields=(), text=None, values=None):
+        self._link.write(P.encode(mtype, seq, fields, text, values))
         self.sent += 1
 
     def _error(self, seq, code, about, text):
@@ -328,6 +340,37 @@ class Firmware:
         else:
             self._stream_due = self._clock.ticks_us()
 
+    def _on_batch_start(self, msg):
+        """Plane streaming: a reading at each trigger edge, sent ``per_batch`` at a time, each
+        batch carrying the host's ``stream`` number so it can tell them from an earlier
+        stream's."""
+        per_batch, stream = msg.fields
+        problem = None
+        code = P.E_VALUE
+        if self.streaming:
+            code, problem = P.E_BUSY, "already streaming"
+        elif self._trigger is None:
+            code, problem = P.E_UNSUPPORTED, "no trigger input"
+        elif self.config.trigger != P.TRIGGER_EDGE:
+            code, problem = P.E_MODE, "CONFIGURE trigger edge first"
+        elif self.sample_rate < MIN_PLANE_RATE:
+            code = P.E_UNSUPPORTED
+            problem = "ADC " + str(self.sample_rate) + " S/s too slow for planes"
+        elif not 1 <= per_batch <= P.BATCH_MAX:
+            problem = "per_batch must be 1.." + str(P.BATCH_MAX)
+        if problem is not None:
+            self._error(msg.seq, code, msg.type, problem)
+            return
+        self.streaming = True
+        self._stream_left = 0
+        self._per_batch = per_batch
+        self._stream_id = stream
+        self._clear_batch()
+        self._send(P.ACK, msg.seq, (msg.type,))
+        self._edges = 0
+        self._edges_seen = 0
+        self._trigger.arm(self.config.edge, self.on_edge)
+
     def _on_stream_stop(self, msg):
         self._stop_stream()
         self._send(P.ACK, msg.seq, (msg.type,))
@@ -383,12 +426,84 @@ class Firmware:
         return flags, total, samples, t_start, t_end
 
     def _stop_stream(self):
+        """Stop streaming and disarm; a partial batch is dropped (the host has stopped
+        listening for it)."""
         if self.streaming and self.config.trigger == P.TRIGGER_EDGE:
             self._trigger.disarm()
         self.streaming = False
+        self._per_batch = 0
+        self._clear_batch()
+
+    def _clear_batch(self):
+        self._values = []
+        self._batch_first = 0
+        self._batch_flags = 0
+        self._batch_saturated = 0
+        self._batch_samples = 0
+        self._batch_t_first = 0
+        self._batch_t_last = 0
+        self._batch_tick = 0
+
+    def _batch_step(self):
+        """Take at most one plane reading: at the newest trigger edge. An edge whose plane was
+        already over when the loop came to it (a later edge had come) is missed: the held
+        readings go out first, so a batch holds consecutive edges, and the next one says
+        FLAG_OVERRUN with its ``first`` showing how many were missed."""
+        clock = self._clock
+        if self._poll_trigger is not None:
+            self._poll_trigger()
+        edges = self._edges
+        tick = self._edge_tick
+        if edges == self._edges_seen:
+            if self._values and clock.ticks_diff(clock.ticks_us(), self._batch_tick) > (
+                BATCH_FLUSH_US
+            ):
+                self._send_batch()
+            return False
+        flags = P.FLAG_TRIGGERED
+        if edges - self._edges_seen > 1:
+            flags |= P.FLAG_OVERRUN
+            self._send_batch()
+        self._edges_seen = edges
+        index = (edges - 1) & TICK_MASK
+        self._wait_until(tick, self.config.settle_us)
+        more, value, count, _, _ = self._integrate(index, P.HALF_NONE)
+        t_edge = self._stamp(tick)
+        if not self._values:
+            self._batch_first = index
+            self._batch_flags = flags
+            self._batch_t_first = t_edge
+        self._batch_flags |= more
+        if more & P.FLAG_SATURATED:
+            self._batch_saturated |= 1 << len(self._values)
+        self._values.append(value)
+        self._batch_samples = count
+        self._batch_t_last = t_edge
+        self._batch_tick = tick
+        if len(self._values) >= self._per_batch:
+            self._send_batch()
+        return True
+
+    def _send_batch(self):
+        if not self._values:
+            return
+        fields = (
+            self._batch_first,
+            self._stream_id,
+            self._batch_flags,
+            self._batch_samples,
+            self._batch_t_first,
+            self._batch_t_last,
+            self._batch_saturated,
+        )
+        values = self._values
+        self._clear_batch()
+        self._send(P.STREAM_BATCH, self._next_event(), fields, None, values)
 
     def _stream_step(self):
         """Take at most one stream point: after a trigger edge, or when the timer is due."""
+        if self._per_batch:
+            return self._batch_step()
         if self.config.trigger == P.TRIGGER_EDGE:
             if self._poll_trigger is not None:
                 self._poll_trigger()

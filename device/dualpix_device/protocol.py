@@ -7,8 +7,9 @@ A frame on the wire is ``COBS(body) 0x00``; the body is
 with the CRC (CRC-16/CCITT-FALSE) computed over version..payload. COBS removes every zero byte
 from the body, so 0x00 marks frame ends and a receiver that joins mid-stream resynchronises at the
 next one. Payloads are little-endian ``struct`` formats listed in ``MESSAGES``; INFO and ERROR
-end in a UTF-8 text. The module keeps to the MicroPython subset so the same file runs on the
-board, under the MicroPython unix port and under CPython.
+end in a UTF-8 text, STREAM_BATCH in its readings (a uint32 each). The module keeps to the
+MicroPython subset so the same file runs on the board, under the MicroPython unix port and under
+CPython.
 """
 
 import struct
@@ -49,6 +50,8 @@ PONG = 0x0B
 RESET = 0x0C
 ACK = 0x0D
 ERROR = 0x0E
+BATCH_START = 0x0F
+STREAM_BATCH = 0x10
 
 TO_DEVICE = "host->device"
 TO_HOST = "device->host"
@@ -70,6 +73,9 @@ TRIGGER_EDGE = 1
 TRIGGER_STREAM = 2
 """A free-running timer after STREAM_START; each tick gives a STREAM_DATA."""
 TRIGGERS = (TRIGGER_HOST, TRIGGER_EDGE, TRIGGER_STREAM)
+
+BATCH_MAX = 32
+"""Most readings in one STREAM_BATCH (its ``saturated`` mask has a bit for each)."""
 
 # CONFIGURE.edge: which trigger edges count.
 EDGE_RISING = 1
@@ -143,16 +149,18 @@ ERROR_FOR_KIND = {
 class Schema:
     """One message type: its number, direction, payload struct format and field names.
 
-    ``text`` names a trailing UTF-8 field that takes the rest of the payload, or is None.
+    ``text`` names a trailing UTF-8 field that takes the rest of the payload, or is None;
+    ``values`` a trailing run of 0..BATCH_MAX uint32 readings instead, or is None.
     """
 
-    def __init__(self, name, mtype, direction, fmt, fields, text=None):
+    def __init__(self, name, mtype, direction, fmt, fields, text=None, values=None):
         self.name = name
         self.type = mtype
         self.direction = direction
         self.format = fmt
         self.fields = fields
         self.text = text
+        self.values = values
         self.size = struct.calcsize(fmt)
         self.limits = tuple(_LIMITS[c] for c in fmt[1:])
         self.body_format = HEADER_FORMAT + fmt[1:]
@@ -215,6 +223,15 @@ MESSAGES = (
     Schema("RESET", RESET, TO_DEVICE, "<", ()),
     Schema("ACK", ACK, TO_HOST, "<B", ("acked",)),
     Schema("ERROR", ERROR, TO_HOST, "<BB", ("code", "about"), "text"),
+    Schema("BATCH_START", BATCH_START, TO_DEVICE, "<BB", ("per_batch", "stream")),
+    Schema(
+        "STREAM_BATCH",
+        STREAM_BATCH,
+        TO_HOST,
+        "<IBBHIII",
+        ("first", "stream", "flags", "samples", "t_first_us", "t_last_us", "saturated"),
+        values="values",
+    ),
 )
 
 BY_TYPE = {}
@@ -329,7 +346,7 @@ def cobs_decode(data):
             i = end
 
 
-def pack_body(mtype, seq, fields=(), text=None):
+def pack_body(mtype, seq, fields=(), text=None, values=None):
     """The unframed body: header, payload and CRC; ValueError when a value does not fit."""
     sch = schema(mtype)
     if not isinstance(seq, int) or seq < 0 or seq >= SEQ_MODULO:
@@ -348,31 +365,46 @@ def pack_body(mtype, seq, fields=(), text=None):
         body.extend(raw)
     elif text:
         raise ValueError(f"{sch.name} has no text field")
+    if sch.values is not None:
+        values = values or ()
+        if len(values) > BATCH_MAX:
+            raise ValueError(f"{sch.name} holds at most {BATCH_MAX} values, got {len(values)}")
+        for value in values:
+            if not isinstance(value, int) or value < 0 or value > 0xFFFFFFFF:
+                raise ValueError(f"{sch.name} value {value!r} is outside 0..4294967295")
+            body.extend(struct.pack("<I", value))
+    elif values:
+        raise ValueError(f"{sch.name} has no values")
     crc = crc16(body)
     body.append(crc >> 8)
     body.append(crc & 0xFF)
     return bytes(body)
 
 
-def encode(mtype, seq, fields=(), text=None):
+def encode(mtype, seq, fields=(), text=None, values=None):
     """One wire frame, delimiter included: ``COBS(body) 0x00``."""
-    return cobs_encode(pack_body(mtype, seq, fields, text)) + b"\x00"
+    return cobs_encode(pack_body(mtype, seq, fields, text, values)) + b"\x00"
 
 
-def encode_values(mtype, seq, values, text=None):
+def encode_values(mtype, seq, named, text=None, values=None):
     """Like ``encode`` with the fields given by name in a dict."""
     sch = schema(mtype)
-    return encode(sch.type, seq, tuple(values[name] for name in sch.fields), text)
+    return encode(sch.type, seq, tuple(named[name] for name in sch.fields), text, values)
 
 
 class Message:
-    """A good frame: type, sequence number, the payload's fields in schema order, and text."""
+    """A good frame: type, sequence number, the payload's fields in schema order, text, and
+    values (a tuple for a type that carries them, else None)."""
 
-    def __init__(self, mtype, seq, fields=(), text=None):
+    def __init__(self, mtype, seq, fields=(), text=None, values=None):
         self.type = mtype
         self.seq = seq
         self.fields = tuple(fields)
         self.text = text
+        sch = BY_TYPE.get(mtype)
+        if values is None and sch is not None and sch.values is not None:
+            values = ()
+        self.values = None if values is None else tuple(values)
 
     @property
     def name(self):
@@ -390,10 +422,12 @@ class Message:
             out[name] = value
         if sch.text is not None:
             out[sch.text] = self.text
+        if sch.values is not None:
+            out[sch.values] = self.values
         return out
 
     def encode(self):
-        return encode(self.type, self.seq, self.fields, self.text)
+        return encode(self.type, self.seq, self.fields, self.text, self.values)
 
     def __eq__(self, other):
         return (
@@ -402,10 +436,13 @@ class Message:
             and self.seq == other.seq
             and self.fields == other.fields
             and self.text == other.text
+            and self.values == other.values
         )
 
     def __repr__(self):
         text = "" if self.text is None else f", text={self.text!r}"
+        if self.values is not None:
+            text += f", values={self.values!r}"
         return f"Message({self.name}, seq={self.seq}, {self.fields!r}{text})"
 
 
@@ -455,11 +492,20 @@ def decode_frame(encoded):
     if sch is None:
         return BadFrame("type", f"type 0x{mtype:02x}", bytes(encoded), mtype, seq)
     size = len(body) - HEADER_SIZE - CRC_SIZE
-    if size != sch.size and (sch.text is None or size < sch.size):
+    extra = size - sch.size
+    if sch.values is not None:
+        wrong = extra < 0 or extra % 4 or extra > 4 * BATCH_MAX
+    else:
+        wrong = extra != 0 and (sch.text is None or extra < 0)
+    if wrong:
         return BadFrame(
             "length", f"{sch.name} payload {size}, want {sch.size}", bytes(encoded), mtype, seq
         )
     fields = struct.unpack_from(sch.format, body, HEADER_SIZE)
+    if sch.values is not None:
+        count = extra // 4
+        values = struct.unpack_from("<" + "I" * count, body, HEADER_SIZE + sch.size)
+        return Message(mtype, seq, fields, None, values)
     text = None
     if sch.text is not None:
         try:

@@ -548,3 +548,72 @@ def test_adc_is_told_each_measurements_tag_before_reading():
     for _ in range(5):
         fw.step()
     eq(adc.tags, [(42, P.HALF_NEGATIVE, 0), (0, P.HALF_NONE, 16), (1, P.HALF_NONE, 18)])
+
+
+def _plane_board(per_batch=4, rate=500000, settle_us=0):
+    board = Board(source=lambda t: 7)
+    board.adc.rate = rate
+    board.fw.sample_rate = rate
+    board.configure(integration_us=100, settle_us=settle_us, samples=5, trigger=P.TRIGGER_EDGE)
+    return board
+
+
+def _planes(board, edges, period_us=700):
+    """Fire ``edges`` plane edges ``period_us`` apart, stepping the board after each."""
+    for _ in range(edges):
+        board.clock.advance(period_us - (board.clock.t % period_us))
+        board.trigger.fire()
+        board.fw.step()
+    return board.link.replies()
+
+
+def test_plane_stream_sends_a_reading_per_edge_in_batches():
+    board = _plane_board(settle_us=30)
+    ack = board.one(P.BATCH_START, 9, (4, 77))
+    eq((ack.type, ack.seq, ack.fields), (P.ACK, 9, (P.BATCH_START,)))
+    batches = _planes(board, 8)
+    eq([m.type for m in batches], [P.STREAM_BATCH] * 2, "one frame per 4 edges")
+    eq([m.value("first") for m in batches], [0, 4], "each batch names its first edge")
+    eq([m.value("stream") for m in batches], [77, 77], "and the host's stream number")
+    eq([m.values for m in batches], [(35,) * 4] * 2, "5 samples of code 7 per plane")
+    eq([m.value("flags") for m in batches], [P.FLAG_TRIGGERED] * 2)
+    eq([m.value("t_last_us") - m.value("t_first_us") for m in batches], [2100, 2100])
+    eq([m.value("saturated") for m in batches], [0, 0])
+
+
+def test_a_plane_whose_edge_was_overtaken_is_missed_and_the_batch_cut():
+    board = _plane_board()
+    board.one(P.BATCH_START, 2, (4, 1))
+    _planes(board, 2)
+    board.trigger.fire()
+    board.trigger.fire()  # two edges before the loop came back: the first plane is over
+    board.fw.step()
+    batches = board.link.replies() + _planes(board, 3)
+    eq([(m.value("first"), len(m.values)) for m in batches], [(0, 2), (3, 4)])
+    eq(batches[1].value("flags") & P.FLAG_OVERRUN, P.FLAG_OVERRUN, "the gap is flagged")
+
+
+def test_a_partial_batch_goes_out_once_the_edges_stop():
+    board = _plane_board()
+    board.one(P.BATCH_START, 2, (24, 1))
+    eq(_planes(board, 5), [], "held while edges come")
+    board.clock.advance(30000)
+    board.fw.step()
+    (batch,) = board.link.replies()
+    eq((batch.value("first"), len(batch.values)), (0, 5))
+
+
+def test_plane_streaming_is_refused_clearly():
+    board = _plane_board()
+    eq(_error_of(board.ask(P.BATCH_START, 3, (33, 0))[0])[0], P.E_VALUE, "more than BATCH_MAX")
+    host = Board()
+    eq(_error_of(host.ask(P.BATCH_START, 4, (4, 0))[0])[0], P.E_MODE, "trigger host")
+    slow = _plane_board(rate=860)  # an ADS1115
+    reply = slow.ask(P.BATCH_START, 5, (4, 0))[0]
+    eq(_error_of(reply)[0], P.E_UNSUPPORTED)
+    true("860 S/s too slow" in reply.text, reply.text)
+    board.one(P.BATCH_START, 6, (4, 0))
+    eq(_error_of(board.ask(P.BATCH_START, 7, (4, 0))[0])[0], P.E_BUSY)
+    ack = board.one(P.STREAM_STOP, 8)
+    eq(ack.type, P.ACK)
+    eq(board.trigger.handler, None, "stopped and disarmed")

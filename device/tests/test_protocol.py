@@ -64,7 +64,9 @@ def test_cobs_decode_rejects_bad_blocks():
 
 def test_frame_vectors_encode_exactly():
     for vector in VECTORS["frames"]:
-        wire = P.encode(vector["type"], vector["seq"], _fields(vector), vector.get("text"))
+        wire = P.encode(
+            vector["type"], vector["seq"], _fields(vector), vector.get("text"), vector.get("values")
+        )
         eq(wire.hex(), vector["wire"], vector["name"])
 
 
@@ -78,6 +80,8 @@ def test_frame_vectors_decode_exactly():
         eq(msg.seq, vector["seq"], vector["name"] + " seq")
         eq(msg.fields, _fields(vector), vector["name"] + " fields")
         eq(msg.text, vector.get("text"), vector["name"] + " text")
+        want = vector.get("values")
+        eq(msg.values, None if want is None else tuple(want), vector["name"] + " values")
 
 
 def test_every_message_type_has_a_vector():
@@ -128,6 +132,7 @@ def test_unencodable_vectors_raise():
             vector["seq"],
             vector["fields"],
             vector.get("text"),
+            vector.get("values"),
         )
 
 

@@ -29,10 +29,11 @@ import numpy as np
 
 from dualpix_device import protocol as P
 from dualpix_device.firmware import Firmware
+from dualpix_sim.display import PlaneTiming
 from dualpix_sim.faults import ANSWER_FAULTS, REQUEST_FAULTS, FaultPlan, drop_byte, flip_bit
 from dualpix_sim.photodiode import PhotodiodeModel, SimPhotodiode, SimUrlError, take_model
 from dualpix_sim.scenes import load_scene
-from dualpix_sim.screen import ScreenReader, new_screen_name
+from dualpix_sim.screen import ScreenReader, new_screen_name, word_planes
 
 BOARD_NAME = "dualpix-sim"
 DEFAULT_BITS = 16
@@ -71,7 +72,7 @@ class HostClock:
 
 class _ScreenView:
     """What the simulated photodiode looks at: the screen's geometry and the frame read for
-    the current measurement."""
+    the current measurement (a packed frame's planes, on a bit-plane screen)."""
 
     def __init__(self, geometry):
         self.placement = geometry
@@ -79,6 +80,9 @@ class _ScreenView:
 
     def read_frame(self):
         return self.frame
+
+    def read_planes(self):
+        return word_planes(self.frame, self.placement.planes)
 
 
 class VirtualADC:
@@ -89,6 +93,10 @@ class VirtualADC:
     With no screen published yet the code is 0. ``log`` (when ``record``) holds
     (pattern, half, frame number, code) per measurement; ``stale`` counts measurements of a new
     (pattern, half) that came with no newly shown frame.
+
+    On a bit-plane screen the trigger latches each packed frame as it appears
+    (:meth:`latch_planes`): every plane's code, keyed by the trigger edge that starts it, so a
+    plane reading measures its own plane even after the host has moved on to the next frame.
     """
 
     rate = ADC_RATE
@@ -116,6 +124,30 @@ class VirtualADC:
         self._code = 0
         self._last_key = None
         self._last_frame = None
+        self._plane_codes: dict[int, int] = {}
+
+    @property
+    def planes(self) -> int:
+        """Bit planes per video frame on the screen now; 0: grey frames."""
+        geometry = self.reader.geometry
+        return geometry.planes if geometry is not None else 0
+
+    def latch_planes(self, first_edge: int) -> int | None:
+        """Read the packed frame on the screen and keep each plane's code for its trigger
+        edge (``first_edge`` + plane); the frame's number, or None with no screen."""
+        snapshot = self.reader.read() if self._photodiode is not None else None
+        if snapshot is None:
+            return None
+        frame_no, self._view.frame = snapshot
+        count = self.planes
+        # the noise of stream points: (seed, edge, positive), as frame-by-frame edge streams
+        tags = [(first_edge + plane, "positive") for plane in range(count)]
+        for tag, value in zip(tags, self._photodiode.measure_planes(tags)(), strict=True):
+            self._plane_codes[tag[0]] = min(max(round(value / self.scale), 0), self.saturation)
+        return frame_no
+
+    def forget_planes(self) -> None:
+        self._plane_codes.clear()
 
     def refresh(self) -> bool:
         """Follow the screen (attach, re-attach); True when the scale changed."""
@@ -126,12 +158,22 @@ class VirtualADC:
             self._photodiode = self._view = self.scale = None
         else:
             self._view = _ScreenView(geometry)
-            self._photodiode = SimPhotodiode(self.scene, self._view, self.model, self.seed)
+            planes = PlaneTiming(geometry.rate, geometry.planes) if geometry.planes else None
+            self._photodiode = SimPhotodiode(
+                self.scene, self._view, self.model, self.seed, planes=planes
+            )
             self.scale = self._photodiode.full_scale / (1 << self.bits)
         self._last_key = self._last_frame = None
         return True
 
     def begin(self, tag: int, half: int) -> None:
+        if self.planes and half == P.HALF_NONE:  # a plane reading: its latched code (0: lost)
+            self._code = self._plane_codes.pop(tag, 0)
+            for old in [edge for edge in self._plane_codes if edge < tag]:
+                del self._plane_codes[old]  # planes whose edges were missed
+            if self.record:
+                self.log.append((tag, half, None, self._code))
+            return
         snapshot = self.reader.read() if self._photodiode is not None else None
         if snapshot is None:
             self._code, frame_no = 0, None
@@ -155,17 +197,33 @@ class VirtualADC:
 class ScreenTrigger:
     """The board's trigger input wired to the projector's frame sync: each frame the host
     publishes to the virtual screen is one pulse, a rising and then a falling edge (as a DMD's
-    per-pattern trigger output), seen when the firmware polls it."""
+    per-pattern trigger output), seen when the firmware polls it.
 
-    def __init__(self, reader: ScreenReader):
+    On a bit-plane screen it is a DLP's per-pattern trigger output instead: each packed frame
+    plays its planes one plane period apart from the moment the board sees it, a pulse at each
+    plane's start, handed to the firmware one per poll once its time has come, with its own
+    tick. A frame the board never saw (two shown between polls) still pulses, with no reading
+    to take, so the firmware reports the plane readings as missed.
+    """
+
+    def __init__(self, reader: ScreenReader, adc=None, clock=None):
         self.reader = reader
+        self.adc = adc
+        self.clock = clock
         self._handler = None
         self._edge = P.EDGE_RISING
         self._seen: int | None = None
+        self._due: list[int] = []
+        """ticks of the plane edges still to come, in order"""
+        self._edges = 0
 
     def arm(self, edge: int, handler) -> None:
         self._edge, self._handler = edge, handler
         self._seen = self.reader.frame_number()
+        self._due.clear()
+        self._edges = 0
+        if self.adc is not None:
+            self.adc.forget_planes()
 
     def disarm(self) -> None:
         self._handler = None
@@ -176,9 +234,28 @@ class ScreenTrigger:
             return
         pulses = shown - (self._seen if self._seen is not None else shown)
         self._seen = shown
+        if self.adc is not None and self.adc.planes:
+            self._plane_pulses(max(pulses, 0))
+            return
         edges = bool(self._edge & P.EDGE_RISING) + bool(self._edge & P.EDGE_FALLING)
         for _ in range(max(pulses, 0) * edges):
             self._handler()
+
+    def _plane_pulses(self, frames: int) -> None:
+        clock, planes = self.clock, self.adc.planes
+        if frames:
+            period_us = 1e6 / (self.reader.geometry.rate * planes)
+            now = clock.ticks_us()
+            for _ in range(frames - 1):  # frames shown and replaced before the board saw them
+                for _ in range(planes):
+                    self._edges += 1
+                    self._handler(now)
+            start = clock.ticks_add(self._due[-1], round(period_us)) if self._due else now
+            self.adc.latch_planes(self._edges + len(self._due))
+            self._due += [clock.ticks_add(start, round(i * period_us)) for i in range(planes)]
+        if self._due and clock.ticks_diff(clock.ticks_us(), self._due[0]) >= 0:
+            self._edges += 1
+            self._handler(self._due.pop(0))
 
 
 class _FirmwareLink:
@@ -219,8 +296,8 @@ class VirtualBoard:
         self.screen = screen or new_screen_name()
         self.reader = ScreenReader(self.screen)
         self.adc = VirtualADC(array, model or PhotodiodeModel(), seed, self.reader, record)
-        self.trigger = ScreenTrigger(self.reader)
         self.clock = HostClock()
+        self.trigger = ScreenTrigger(self.reader, self.adc, self.clock)
         self.faults = faults if isinstance(faults, FaultPlan) else FaultPlan.parse(faults)
         self.link_path = os.fspath(link) if link is not None else None
         self.path: str | None = None
@@ -229,6 +306,7 @@ class VirtualBoard:
         # MEASUREs in and RESULTs out: what fault indices count, while the plan has faults left
         self.measures_in = 0
         self.results_out = 0
+        self.batches_out = 0
         self.dropped_output = 0
         self._master = self._slave = None
         self._rx = bytearray()
@@ -237,6 +315,7 @@ class VirtualBoard:
         self._out = bytearray()
         self._late: list[tuple[float, bytes]] = []
         self._stall_until = 0.0
+        self._hold_output_until = 0.0
         self._back_at: float | None = None
         self._stop = threading.Event()
         self._wake_r, self._wake_w = os.pipe()
@@ -362,7 +441,7 @@ class VirtualBoard:
             if self._master is not None:
                 if now >= self._stall_until:
                     readable.append(self._master)
-                if self._out:
+                if self._out and now >= self._hold_output_until:
                     writable.append(self._master)
             timeout = 0.0 if busy else self._timeout(now)
             r, _, _ = select.select(readable, writable, [], timeout)
@@ -383,6 +462,8 @@ class VirtualBoard:
             due.append(self._stall_until)
         if self._back_at is not None:
             due.append(self._back_at)
+        if self._out and self._hold_output_until > now:
+            due.append(self._hold_output_until)
         return max(0.0, min(due) - now)
 
     def _timers(self, now: float) -> None:
@@ -425,7 +506,7 @@ class VirtualBoard:
         return True
 
     def _flush(self) -> None:
-        if self._master is None or not self._out:
+        if self._master is None or not self._out or time.monotonic() < self._hold_output_until:
             return
         try:
             written = os.write(self._master, self._out)
@@ -504,6 +585,11 @@ class VirtualBoard:
             if not piece:
                 continue
             frame = piece + b"\x00"
+            if peek_type(piece) == P.STREAM_BATCH and self.faults:
+                frame = self._batch_faults(piece, frame)
+                if frame is not None:
+                    self._out += frame
+                continue
             if peek_type(piece) == P.RESULT:
                 index = self.results_out
                 self.results_out += 1
@@ -516,6 +602,24 @@ class VirtualBoard:
                     self._out += late
                 continue
             self._out += frame
+
+    def _batch_faults(self, piece: bytes, frame: bytes) -> bytes | None:
+        """A plane stream has no MEASURE or RESULT: faults count its batches instead. The
+        answer faults hit the batch; ``stall`` holds the board's output for its seconds, and
+        ``reset`` and ``vanish`` drop the batch and reboot the board or close its port."""
+        index = self.batches_out
+        self.batches_out += 1
+        for fault in self.faults.take(("stall", "reset", "vanish"), index):
+            if fault.kind == "stall":  # the link stops: this batch and all after it wait
+                self._hold_output_until = time.monotonic() + fault.seconds
+                return frame
+            if fault.kind == "reset":
+                self._boot()
+            else:
+                self._close_pty()
+                self._back_at = time.monotonic() + fault.seconds
+            return None
+        return self._answer_faults(index, piece, frame)
 
     def _answer_faults(self, index: int, piece: bytes, frame: bytes) -> bytes | None:
         for fault in self.faults.take(ANSWER_FAULTS, index):

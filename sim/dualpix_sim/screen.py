@@ -6,17 +6,22 @@ offscreen projector, which then writes every rendered frame into a small POSIX s
 segment of that name; the board's ``ScreenReader`` reads the frame when a MEASURE begins. This
 module is the one definition of the segment's layout, used by both ends.
 
-Layout (little-endian), a 64-byte header and then the frame as float32, row 0 at the top,
+Layout (little-endian), a 72-byte header and then the frame as float32, row 0 at the top,
 exactly what ``OffscreenProjector.read_frame()`` returned::
 
     offset  type     field
-    0       8 bytes  magic b"DPXSCRN1"
+    0       8 bytes  magic b"DPXSCRN2"
     8       uint64   lock: odd while a frame is being written (a sequence lock)
     16      uint64   frame number: the projector's frames_shown for this frame
     24      uint32   state: 1 open, 2 closed (the host has gone; readers re-attach)
     28      uint32   frame height, frame width, grid height, grid width,
                      region x, region y, cell (the projector's Placement), host pid
-    64      float32  frame height x frame width values in [0, 1]
+    60      uint32   planes: 0 for grey frames, else the bit planes per packed video frame
+    64      float32  video frames per second of a bit-plane projector (its clock; 60 without)
+    68      4 bytes  zero
+    72      float32  frame height x frame width values: grey levels in [0, 1], or with planes
+                     each pixel's planes as an integer, plane i in bit i (exact in float32 up to
+                     24 bits), in the order the DLP shows them
 
 A reader copies the frame and re-reads the lock; a changed or odd lock means the host was
 writing, and the copy is taken again. The frame number lets the board check that each new
@@ -29,9 +34,11 @@ import struct
 
 import numpy as np
 
-MAGIC = b"DPXSCRN1"
-HEADER = struct.Struct("<8sQQIIIIIIIII")
-HEADER_SIZE = 64
+MAGIC = b"DPXSCRN2"
+HEADER = struct.Struct("<8sQQIIIIIIIIIIf4x")
+HEADER_SIZE = 72
+DEFAULT_RATE = 60.0
+"""a bit-plane projector's video rate when its spec has no clock= (HDMI's usual 60 Hz)"""
 LOCK_AT = 8
 FRAME_NO_AT = 16
 STATE_AT = 24
@@ -52,12 +59,16 @@ class ScreenGeometry:
     """Where the pattern grid lies in the frame: the parts of the host's Placement a simulated
     photodiode needs (the simulator never imports the host)."""
 
-    def __init__(self, frame_shape, grid_shape, x, y, cell):
+    def __init__(self, frame_shape, grid_shape, x, y, cell, planes=0, rate=0.0):
         self.frame_shape = tuple(int(v) for v in frame_shape)
         self.grid_shape = tuple(int(v) for v in grid_shape)
         self.x = int(x)
         self.y = int(y)
         self.cell = int(cell)
+        self.planes = int(planes)
+        """bit planes per packed video frame; 0: grey frames"""
+        self.rate = float(rate)
+        """video frames per second of a bit-plane screen"""
 
     @property
     def region(self) -> tuple[int, int, int, int]:
@@ -71,7 +82,15 @@ class ScreenGeometry:
         return region.reshape(gh, self.cell, gw, self.cell).mean(axis=(1, 3))
 
     def key(self) -> tuple:
-        return (*self.frame_shape, *self.grid_shape, self.x, self.y, self.cell)
+        return (
+            *self.frame_shape,
+            *self.grid_shape,
+            self.x,
+            self.y,
+            self.cell,
+            self.planes,
+            self.rate,
+        )
 
     def __eq__(self, other) -> bool:
         return isinstance(other, ScreenGeometry) and self.key() == other.key()
@@ -133,12 +152,18 @@ class ScreenPublisher:
     rendered and writes it with the projector's frame count.
     """
 
-    def __init__(self, name: str, placement):
+    def __init__(self, name: str, placement, planes: int = 0, rate: float = 0.0):
         from multiprocessing.shared_memory import SharedMemory
 
         self.name = name
         self.geometry = ScreenGeometry(
-            placement.frame_shape, placement.grid_shape, placement.x, placement.y, placement.cell
+            placement.frame_shape,
+            placement.grid_shape,
+            placement.x,
+            placement.y,
+            placement.cell,
+            planes,
+            (rate or DEFAULT_RATE) if planes else 0.0,
         )
         size = _segment_size(self.geometry.frame_shape)
         try:
@@ -164,6 +189,8 @@ class ScreenPublisher:
             g.y,
             g.cell,
             os.getpid(),
+            g.planes,
+            g.rate,
         )
         self._frame = np.ndarray(
             g.frame_shape, dtype=np.float32, buffer=self._shm.buf, offset=HEADER_SIZE
@@ -172,7 +199,10 @@ class ScreenPublisher:
         self.frames = 0
 
     def publish(self, projector) -> None:
-        self.write(projector.read_frame(), projector.frames_shown)
+        if self.geometry.planes:
+            self.write(plane_words(projector.read_planes()), projector.frames_shown)
+        else:
+            self.write(projector.read_frame(), projector.frames_shown)
 
     def write(self, frame: np.ndarray, frame_no: int) -> None:
         buf = self._shm.buf
@@ -259,6 +289,7 @@ class ScreenReader:
                 return changed
             header = HEADER.unpack_from(mapping.buf, 0)
             fh, fw, gh, gw, x, y, cell = header[4:11]
+            planes, rate = header[12:14]
             if (
                 header[0] != MAGIC
                 or header[3] != STATE_OPEN
@@ -266,7 +297,7 @@ class ScreenReader:
             ):
                 mapping.close()
                 return changed
-            geometry = ScreenGeometry((fh, fw), (gh, gw), x, y, cell)
+            geometry = ScreenGeometry((fh, fw), (gh, gw), x, y, cell, planes, rate)
             try:
                 self._inode = os.stat(path).st_ino if path is not None else None
             except FileNotFoundError:
@@ -319,3 +350,17 @@ class ScreenReader:
     def close(self) -> None:
         if self._map is not None:
             self._detach()
+
+
+def plane_words(planes: np.ndarray) -> np.ndarray:
+    """(N, h, w) 0/1 planes as one float32 per pixel holding plane i in bit i."""
+    words = np.zeros(planes.shape[1:], np.uint32)
+    for i, plane in enumerate(planes):
+        words |= plane.astype(np.uint32) << np.uint32(i)
+    return words.astype(np.float32)
+
+
+def word_planes(words: np.ndarray, count: int) -> np.ndarray:
+    """The inverse of :func:`plane_words`: (count, h, w) uint8 of 0/1."""
+    bits = words.astype(np.uint32)
+    return np.stack([((bits >> np.uint32(i)) & 1).astype(np.uint8) for i in range(count)])

@@ -69,6 +69,8 @@ class BoardSettings:
     """further attempts per request after the first"""
     reconnect_s: float = 5.0
     """how long a port that went away may stay away"""
+    plane_us: int = 0
+    """microseconds between a DLP's plane trigger edges; 0: the video frame period / planes"""
     trigger: str = "host"
     """what starts a measurement: a MEASURE (host), or each rising or falling edge of the
     projector's frame sync on the board's trigger input"""
@@ -83,6 +85,8 @@ class BoardSettings:
             raise DualpixError("integration_us and settle_us must be 0..1000000")
         if not (1 <= self.samples <= 65535):
             raise DualpixError(f"samples={self.samples} must be 1..65535")
+        if not 0 <= self.plane_us <= 1_000_000:
+            raise DualpixError(f"plane_us={self.plane_us} must be 0..1000000")
         if not (self.timeout > 0 and self.retries >= 0 and self.reconnect_s >= 0):
             raise DualpixError("timeout_ms must be > 0, retries and reconnect_s >= 0")
 
@@ -110,6 +114,10 @@ class LinkStats:
     """frames that answer nothing the host sent recently"""
     reboots: int = 0
     reconnects: int = 0
+    missed_edges: int = 0
+    """plane batches that said trigger edges were missed (FLAG_OVERRUN)"""
+    extra_edges: int = 0
+    """plane batches with more edges than the frames shown, or edges off the plane period"""
 
 
 class Reading(NamedTuple):
@@ -154,6 +162,7 @@ class Board:
         link,
         settings: BoardSettings | None = None,
         on_connect: Callable[[dict], None] | None = None,
+        planes: int = 0,
     ):
         self.link = link
         self.port = link.name
@@ -173,6 +182,11 @@ class Board:
         self._failure: str | None = None
         self.streams = 0
         """stream starts (trigger edge mode); a second one would restart the edge count"""
+        self.planes = planes
+        """readings per batch of plane streaming (BATCH_START): a DLP's planes per frame; 0:
+        one stream point per edge"""
+        self._held: dict[int, Reading] = {}
+        """plane readings that arrived, by edge, until asked for"""
 
     # -- public ----------------------------------------------------------------------------
 
@@ -234,6 +248,92 @@ class Board:
                 self._receive(left)
 
         return self._run(action)
+
+    def plane_readings(self, first: int, count: int, limit: int, period_us: float):
+        """The plane readings of edges ``first`` .. ``first + count - 1`` of the current plane
+        stream (Readings with the edge as ``pattern``), or None when they cannot all be proved
+        to be those edges': a batch lost or damaged, edges missed (FLAG_OVERRUN), the board
+        restarted, or extra edges (an edge at or past ``limit``, the edges the host's frames
+        account for, or a batch whose edges are not ``period_us`` apart). On extra edges the
+        stream is started again (its count from 0 at the next frame). Nothing is retried: the
+        caller shows the frame again."""
+        s = self.settings
+        timeout = s.timeout + count * (period_us or 0) / 1e6
+        streams = self.streams
+
+        def action():
+            deadline = time.monotonic() + timeout
+            while True:
+                if self.streams != streams:
+                    return None  # restarted: the edge count began again
+                if all(first + j in self._held for j in range(count)):
+                    return [self._held.pop(first + j) for j in range(count)]
+                while self._inbox:
+                    if not self._plane_item(self._inbox.popleft(), first, limit, period_us):
+                        return None
+                if all(first + j in self._held for j in range(count)):
+                    continue
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self.stats.timeouts += 1
+                    return None
+                self._receive(left)
+
+        try:
+            got = self._run(action)
+        finally:
+            for edge in [e for e in self._held if e < first + count]:
+                del self._held[edge]
+        if got is None and not self._configured:
+            self._run(lambda: None)  # the stream starts again before the next frame is shown
+        return got
+
+    def restart_stream(self) -> None:
+        """Start the plane stream again (its edge count from 0 at the next frame)."""
+        self._configured = False
+        self._run(lambda: None)
+
+    def _plane_item(self, item, first: int, limit: int, period_us: float) -> bool:
+        """Take one frame of a plane stream; False when the readings asked for are lost."""
+        if isinstance(item, P.BadFrame):
+            self.stats.bad_frames += 1
+            return False  # perhaps a batch: its readings are gone
+        if item.type == P.INFO and self._configured:
+            self.stats.reboots += 1
+            raise _Rebooted()
+        if item.type == P.ERROR:
+            self.stats.device_errors += 1
+            if item.fields[0] == P.E_INTERNAL:  # the board stopped streaming
+                self._configured = False
+                return False
+            return True
+        if item.type != P.STREAM_BATCH or item.fields[1] != self.streams % 256:
+            self.stats.stray += 1  # no batch, or one of an earlier stream
+            return True
+        start, _, flags, samples, t_first, t_last, saturated = item.fields
+        values = item.values
+        last = start + len(values) - 1
+        span = (t_last - t_first) & 0xFFFFFFFF
+        if last >= limit or (
+            period_us
+            and len(values) > 1
+            and abs(span - (len(values) - 1) * period_us) > period_us / 2
+        ):
+            self.stats.extra_edges += 1
+            self._configured = False  # start the stream again, its count from 0
+            return False
+        if flags & P.FLAG_OVERRUN and start > first:
+            self.stats.missed_edges += 1
+            return False
+        for j, value in enumerate(values):
+            if start + j >= first:
+                plane_flags = flags & ~P.FLAG_SATURATED
+                if saturated >> j & 1:
+                    plane_flags |= P.FLAG_SATURATED
+                self._held[start + j] = Reading(
+                    start + j, P.HALF_NONE, plane_flags, value, samples, t_first, t_last, item.seq
+                )
+        return True
 
     def ping(self, token: int = 0) -> int:
         """PING/PONG; the board's clock in µs."""
@@ -321,7 +421,7 @@ class Board:
     def _configure(self) -> None:
         s = self.settings
         mode, edge = TRIGGERS[s.trigger]
-        if mode == P.TRIGGER_EDGE and self.streams:
+        if mode == P.TRIGGER_EDGE and self.streams and not self.planes:
             raise self._fail(
                 f"{self.port}: the board restarted (rebooted or reconnected) during a triggered "
                 "scan, so its edge count began again; resume the scan"
@@ -331,7 +431,16 @@ class Board:
             P.CONFIGURE, wanted, P.CONFIG, accept=lambda m: tuple(m.fields) == wanted
         )
         self.config = message.as_dict()
-        if mode == P.TRIGGER_EDGE:
+        if mode == P.TRIGGER_EDGE and self.planes:
+            self.streams += 1
+            self._held.clear()
+            self._exchange(
+                P.BATCH_START,
+                (self.planes, self.streams % 256),
+                P.ACK,
+                accept=lambda m: m.fields[0] == P.BATCH_START,
+            )
+        elif mode == P.TRIGGER_EDGE:
             self._exchange(
                 P.STREAM_START, (0, 0), P.ACK, accept=lambda m: m.fields[0] == P.STREAM_START
             )

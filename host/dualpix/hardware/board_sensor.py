@@ -13,6 +13,9 @@ from dualpix.hardware.board import (
 from dualpix.hardware.links import HidLink, SerialLink
 from dualpix_device import protocol as P
 
+DEFAULT_VIDEO_RATE = 60.0
+"""video frames per second of a bit-plane projector whose rate is not known (HDMI's usual)"""
+
 BOARD_OPTIONS = (
     "integration_us",
     "settle_us",
@@ -21,6 +24,7 @@ BOARD_OPTIONS = (
     "retries",
     "reconnect_s",
     "trigger",
+    "plane_us",
 )
 """the URL options a board takes: the fields of BoardSettings"""
 
@@ -49,6 +53,11 @@ class BoardSensor:
     sync, and the board measures at that edge: a reading is the stream point of the edge of the
     frame on the screen now (the frames shown since the stream started), so it cannot belong to
     another frame.
+
+    On a bit-plane projector (``bitplanes=N``) with ``trigger=``, the board streams a reading
+    per plane edge in batches of N (:meth:`measure_planes`): frame k after the stream started
+    owns edges k·N … k·N + N − 1, and a frame whose readings cannot be proved to be its own is
+    measured again.
     """
 
     kind = "dualpix-board"
@@ -56,7 +65,11 @@ class BoardSensor:
     def __init__(
         self, link, screen=None, settings: BoardSettings | None = None, record: bool = False
     ):
-        self.board = Board(link, settings, on_connect=self._on_connect)
+        planes = getattr(screen, "bitplanes", 0) or 0
+        triggered = settings is not None and settings.trigger != "host"
+        self.board = Board(
+            link, settings, on_connect=self._on_connect, planes=planes if triggered else 0
+        )
         self.port = link.name
         self.record = record
         self.accepted: list[tuple[int, str, int]] = []
@@ -65,6 +78,12 @@ class BoardSensor:
         self._screen_name: str | None = None
         self._publisher = None
         self._measured_frame: int | None = None
+        self._stream: int | None = None
+        """the plane stream the frames are counted in, and the frame shown before it began"""
+        self._stream_frame = 0
+        self._dropped = 0
+        if self.board.planes:
+            self._check_plane_timing()
         if self.board.settings.trigger != "host" and not hasattr(screen, "frames_shown"):
             raise DualpixError(
                 f"{self.port}: trigger= counts the projector's frames; open it with the scan's "
@@ -113,7 +132,12 @@ class BoardSensor:
 
             from dualpix_sim.screen import ScreenPublisher
 
-            self._publisher = ScreenPublisher(name, self._screen.placement)
+            self._publisher = ScreenPublisher(
+                name,
+                self._screen.placement,
+                getattr(self._screen, "bitplanes", 0),
+                getattr(self._screen.settings, "clock", 0.0),
+            )
             if getattr(self._screen, "frames_shown", 0):
                 self._publisher.publish(self._screen)
             else:
@@ -146,6 +170,59 @@ class BoardSensor:
         if self.record:
             self.accepted.append((pattern_index, half, reading.seq))
         return reading.value / reading.samples * self.scale
+
+    def _check_plane_timing(self) -> None:
+        """A plane reading (settle, then the integration window) must end before the next plane's
+        edge, or the board falls behind the DLP."""
+        s = self.board.settings
+        period = self.plane_period_us
+        if s.settle_us + s.integration_us >= period:
+            raise DualpixError(
+                f"{self.port}: settle_us={s.settle_us} + integration_us={s.integration_us} do not "
+                f"fit a DLP plane of {period:.0f} us ({self.board.planes} planes per frame); set "
+                f"integration_us to at most {int(period * 0.8) - s.settle_us} (docs/scanning.md)"
+            )
+
+    @property
+    def plane_period_us(self) -> float:
+        """Microseconds between plane edges: ``plane_us=``, else the frame period / planes."""
+        if self.board.settings.plane_us:
+            return float(self.board.settings.plane_us)
+        frame_s = self._screen.timer.period or 1.0 / DEFAULT_VIDEO_RATE
+        return 1e6 * frame_s / self.board.planes
+
+    def measure_planes(self, tags):
+        """Call right after a packed frame is shown: a function that gives the readings of its
+        first ``len(tags)`` planes (mean code × scale) once its planes are over, or None when
+        they cannot be proved to be this frame's (then show it again). A refresh the projector
+        missed showed the frame before twice, a whole frame of extra edges: the stream starts
+        again."""
+        if not self.board.planes:
+            raise DualpixError(
+                f"{self.port}: bit planes are read at the DLP's trigger edges; add "
+                "trigger=rising (or falling) to the board's URL (docs/hardware.md)"
+            )
+        planes, frame = self.board.planes, self._screen.frames_shown
+        dropped = self._screen.timer.dropped
+        if self._stream != self.board.streams:
+            self._stream, self._stream_frame = self.board.streams, frame - 1
+        repeated, self._dropped = dropped != self._dropped, dropped
+        first = (frame - self._stream_frame - 1) * planes
+        stream = self._stream
+
+        def readings():
+            if repeated:
+                self.board.restart_stream()
+                return None
+            limit = (self._screen.frames_shown - self._stream_frame) * planes
+            got = self.board.plane_readings(first, len(tags), limit, self.plane_period_us)
+            if got is None or self.board.streams != stream:
+                return None
+            if self.record:
+                self.accepted.extend((*tag, r.seq) for tag, r in zip(tags, got, strict=True))
+            return [r.value / r.samples * self.scale for r in got]
+
+        return readings
 
     def _triggered(self) -> Reading:
         """The board's measurement at the edge of the frame the projector shows now."""

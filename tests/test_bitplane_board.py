@@ -1,0 +1,62 @@
+"""Bit-plane scans through the virtual board over its pty: the real firmware streaming a reading
+per plane edge in batches, the host proving which plane each belongs to."""
+
+import h5py
+import numpy as np
+import pytest
+
+from dualpix.acquisition.scan import ScanPlan, scan_single_pixel
+from dualpix.display.spec import open_projector
+from dualpix.errors import DualpixError
+from dualpix.hardware.sensors import open_sensor
+from dualpix_sim.board import VirtualBoard, make_model
+
+PLAN = ScanPlan((8, 8), 120, seed=4, validation=4)
+PLANES = "offscreen?bitplanes=24&clock=60"
+TRIGGERED = "trigger=rising&integration_us=400&samples=4"
+
+
+def _data(path) -> dict:
+    names = ("dark", "flood", "positive", "negative", "validation/positive", "validation/negative")
+    with h5py.File(path, "r") as handle:
+        return {name: handle[name][()] for name in names}
+
+
+@pytest.fixture(scope="module")
+def frames_reference(tmp_path_factory):
+    """The same plan frame by frame through a virtual board (MEASURE per half, noise off)."""
+    path = tmp_path_factory.mktemp("reference") / "frames.h5"
+    with VirtualBoard("camera", make_model("off")[0]) as board:
+        scan_single_pixel(PLAN, f"serial://{board.path}", "offscreen", path, progress=False)
+    return _data(path)
+
+
+@pytest.mark.parametrize("faults", [None, "flip@3,drop@5,stall@7:0.4,reset@9,lose@11,dup@12"])
+def test_a_bitplane_board_scan_equals_the_frame_by_frame_one(tmp_path, frames_reference, faults):
+    with VirtualBoard("camera", make_model("off")[0], faults=faults) as board:
+        summary = scan_single_pixel(
+            PLAN, f"serial://{board.path}?{TRIGGERED}", PLANES, tmp_path / "b.h5", progress=False
+        )
+        left = board.faults.faults
+    got = _data(tmp_path / "b.h5")
+    for name, want in frames_reference.items():
+        np.testing.assert_array_equal(got[name], want, err_msg=name)
+    assert (summary.measured, summary.validated) == (120, 4)
+    if faults:
+        assert left == [], "every fault fired"
+        assert summary.loop.remeasured >= 5  # each fault cost its frame a second showing
+    else:
+        assert summary.loop.remeasured == 0
+
+
+def test_plane_readings_that_would_overrun_the_plane_and_a_host_trigger_are_refused(tmp_path):
+    with VirtualBoard("camera") as board, open_projector(PLANES) as projector:
+        projector.place((8, 8))
+        url = f"serial://{board.path}?trigger=rising&integration_us=700"
+        with pytest.raises(DualpixError, match=r"do not fit a DLP plane of 694 us"):
+            open_sensor(url, projector)
+    with VirtualBoard("camera") as board:
+        with pytest.raises(DualpixError, match="add trigger=rising"):
+            scan_single_pixel(
+                PLAN, f"serial://{board.path}", PLANES, tmp_path / "h.h5", progress=False
+            )
