@@ -13,9 +13,25 @@ Rows, all on the same machine in one run:
   as shown at its tick, however late the host wakes from the sleep that stands for vsync);
 - ``engine virtual board (pty)``: the real firmware on a pty as the sensor (``dualpix sim serve``).
 
-Prints a table, then one JSON line. Target: the engine adds under 1 ms per frame.
+Bit-plane rows (issue 14), a 128x128 grid with the simulated 60 Hz video clock, each mode beside
+the other in the same run:
+
+- patterns per second and wall time of a scan at 40 % (6,554 patterns): frame by frame (30
+  pairs per second; timed on a 300-pattern scan, the whole one projected from its rate: it
+  would take 3.6 minutes) beside ``bitplanes=24`` (the whole scan), through ``sim://`` and
+  through the virtual board over its pty;
+- the virtual board at a 125 Hz clock, 3,000 plane readings a second, with and without link
+  faults (flips, drops, a stall, a reset): the files must be identical;
+- the PSNR (default solver) a 10-second scan reaches with ``noise=realistic&photons=20000``
+  and with the default photons: 300 patterns frame by frame beside 7,200 bit-plane patterns.
+
+Prints a table, then one JSON line. Targets: the engine adds under 1 ms per frame; bit planes
+through sim:// under 12 s, through the virtual board under 20 s; 3,000 readings/s with nothing
+lost; a 10-second bit-plane scan at most 12.5 s and at least 29 dB at photons=20000.
+``--bitplanes`` runs the bit-plane rows alone.
 """
 
+import argparse
 import json
 import os
 import select
@@ -27,10 +43,16 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+import h5py
+import numpy as np
+
 from dualpix.acquisition.scan import ScanPlan, scan_single_pixel
 from dualpix.display.spec import open_projector
 from dualpix.hardware.sensors import open_sensor
+from dualpix.io.acquisition_file import read_acquisition
 from dualpix.patterns import bernoulli_signs, halves
+from dualpix.reconstruction.metrics import psnr
+from dualpix.reconstruction.single_pixel import reconstruct_single_pixel
 
 GRID = (32, 32)
 PATTERNS = 300
@@ -60,12 +82,11 @@ def xvfb():
 
 
 @contextmanager
-def virtual_board():
+def virtual_board(noise: str = "realistic", faults: str | None = None):
     """``dualpix sim serve`` in its own process; yields its serial URL."""
+    command = [sys.executable, "-m", "dualpix", "sim", "serve", "--noise", noise]
     board = subprocess.Popen(
-        [sys.executable, "-m", "dualpix", "sim", "serve", "--noise", "realistic"],
-        stdout=subprocess.PIPE,
-        text=True,
+        command + (["--faults", faults] if faults else []), stdout=subprocess.PIPE, text=True
     )
     try:
         yield "serial://" + board.stdout.readline().strip()
@@ -117,7 +138,108 @@ def _figures(patterns: int, wall: float, cpu: float, dropped: int) -> dict:
     }
 
 
+BIG = (128, 128)
+FULL = ScanPlan.from_ratio(BIG, 0.4, seed=0)
+"""6,554 patterns, 13,108 halves"""
+PLANES = "offscreen?bitplanes=24&clock=60"
+FRAMES = "offscreen?clock=60"
+TRIGGERED = "trigger=rising&integration_us=400&samples=4"
+TEN_SECONDS = {"frames": 300, "bitplanes": 7200}
+"""patterns a 60 Hz projector shows in 10 s: 30 pairs a second, or 24 halves a frame"""
+FAULTS = "flip@40,drop@80,stall@120:0.3,reset@160,lose@200,dup@240"
+
+
+def _timed(plan: ScanPlan, url: str, spec: str, out: Path) -> dict:
+    started = time.perf_counter()
+    summary = scan_single_pixel(plan, url, spec, out, progress=False)
+    wall = time.perf_counter() - started
+    assert summary.measured == plan.count
+    return {
+        "patterns": plan.count,
+        "patterns_per_s": round(plan.count / wall, 1),
+        "wall_s": round(wall, 2),
+        "readings_per_s": round(2 * plan.count / wall, 1),
+        "remeasured": summary.loop.remeasured,
+        "dropped": summary.frames.dropped,
+    }
+
+
+def _projected(row: dict) -> dict:
+    """A short frame-by-frame scan's rate, carried to the whole plan."""
+    return {**row, "wall_s": round(FULL.count / row["patterns_per_s"], 1), "projected": True}
+
+
+def _psnr(path: Path) -> float:
+    with h5py.File(path, "r") as handle:
+        truth = handle["ground_truth/image"][()]
+    image = reconstruct_single_pixel(read_acquisition(path)).image
+    return round(psnr(image, truth), 2)
+
+
+def _same_measurements(a: Path, b: Path) -> bool:
+    names = ("dark", "flood", "positive", "negative")
+    with h5py.File(a, "r") as first, h5py.File(b, "r") as second:
+        return all(np.array_equal(first[n][()], second[n][()]) for n in names)
+
+
+def bitplane_rows(folder: Path) -> tuple[dict, dict]:
+    """Speed rows and the 10-second quality rows, each mode beside the other."""
+    rows: dict[str, dict] = {}
+    short = ScanPlan(BIG, TEN_SECONDS["frames"], seed=0)
+    sim = "sim://?scene=camera"
+    rows["frames, sim://"] = _projected(_timed(short, sim, FRAMES, folder / "f.h5"))
+    rows["bitplanes=24, sim://"] = _timed(FULL, sim, PLANES, folder / "b.h5")
+    with virtual_board("off") as url:
+        rows["frames, virtual board"] = _projected(_timed(short, url, FRAMES, folder / "vf.h5"))
+        board = f"{url}?{TRIGGERED}"
+        rows["bitplanes=24, virtual board"] = _timed(FULL, board, PLANES, folder / "vb.h5")
+        fast = PLANES.replace("clock=60", "clock=125")
+        rows["bitplanes=24 @125 Hz, virtual board"] = _timed(FULL, board, fast, folder / "v1.h5")
+    with virtual_board("off", FAULTS) as url:
+        faulty = _timed(FULL, f"{url}?{TRIGGERED}", fast, folder / "v2.h5")
+    faulty["identical_to_fault_free"] = _same_measurements(folder / "v1.h5", folder / "v2.h5")
+    rows["bitplanes=24 @125 Hz, board, faults"] = faulty
+    quality: dict[str, dict] = {}
+    for photons in ("photons=20000", "default photons"):
+        url = "sim://?scene=camera&noise=realistic" + (f"&{photons}" if "=" in photons else "")
+        for mode, spec in (("frames", FRAMES), ("bitplanes", PLANES)):
+            plan = ScanPlan(BIG, TEN_SECONDS[mode], seed=0)
+            out = folder / f"q-{mode}-{len(quality)}.h5"
+            row = _timed(plan, url, spec, out)
+            quality[f"{mode}, {photons}"] = {**row, "psnr_db": _psnr(out)}
+    return rows, quality
+
+
+def print_bitplanes(rows: dict, quality: dict) -> None:
+    print(f"\n{BIG[1]}x{BIG[0]} at 40 % ({FULL.count} patterns), simulated 60 Hz video clock")
+    print(f"{'path':38} {'patterns/s':>11} {'wall s':>8} {'readings/s':>11} {'again':>6}")
+    for name, row in rows.items():
+        wall = f"{row['wall_s']:.1f}" + ("*" if row.get("projected") else "")
+        print(
+            f"{name:38} {row['patterns_per_s']:>11.1f} {wall:>8} "
+            f"{row['readings_per_s']:>11.1f} {row['remeasured']:>6}"
+        )
+    print("* projected from a 300-pattern scan; again: video frames measured again")
+    faulty = rows["bitplanes=24 @125 Hz, board, faults"]
+    print(
+        f"with faults ({FAULTS}): identical to the fault-free scan: "
+        f"{faulty['identical_to_fault_free']}"
+    )
+    print("\n10-second scans of `camera`, default solver")
+    print(f"{'scan':34} {'patterns':>9} {'wall s':>8} {'PSNR dB':>8}")
+    for name, row in quality.items():
+        print(f"{name:34} {row['patterns']:>9} {row['wall_s']:>8.1f} {row['psnr_db']:>8.2f}")
+
+
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--bitplanes", action="store_true", help="the bit-plane rows alone")
+    if parser.parse_args().bitplanes:
+        with tempfile.TemporaryDirectory() as folder:
+            rows, quality = bitplane_rows(Path(folder))
+        print_bitplanes(rows, quality)
+        print(json.dumps({"benchmark": "scan", "bitplanes": rows, "ten_seconds": quality}))
+        return
     rows = {}
     with tempfile.TemporaryDirectory() as folder, xvfb():
         folder = Path(folder)
@@ -131,6 +253,7 @@ def main() -> None:
         )
         with virtual_board() as url:
             rows["engine virtual board (pty)"] = engine("offscreen", url, PATTERNS, folder)
+        planes, quality = bitplane_rows(folder)
     added = {
         f"{kind}_{measure}": rows[f"engine {path}"][measure] - rows[f"bare loop {path}"][measure]
         for kind, path in (("offscreen", "offscreen"), ("window", "window (Xvfb)"))
@@ -150,8 +273,10 @@ def main() -> None:
         f"60 Hz clock: "
         f"{rows['engine window, 60 Hz clock']['patterns_per_s']:.1f} pattern pairs/s of 30"
     )
+    print_bitplanes(planes, quality)
     added = {k: round(v, 3) for k, v in added.items()}
-    print(json.dumps({"benchmark": "scan", "rows": rows, "engine_added_ms_per_frame": added}))
+    figures = {"rows": rows, "engine_added_ms_per_frame": added, "bitplanes": planes}
+    print(json.dumps({"benchmark": "scan", **figures, "ten_seconds": quality}))
 
 
 if __name__ == "__main__":
