@@ -20,8 +20,10 @@ the other in the same run:
   pairs per second; timed on a 300-pattern scan, the whole one projected from its rate: it
   would take 3.6 minutes) beside ``bitplanes=24`` (the whole scan), through ``sim://`` and
   through the virtual board over its pty;
-- the virtual board at a 125 Hz clock, 3,000 plane readings a second, with and without link
-  faults (flips, drops, a stall, a reset): the files must be identical;
+- the virtual board's streaming path at a 125 Hz clock, 3,000 plane edges a second (a 32x32
+  grid, 6,000 patterns, so that drawing the frames costs the host little), with and without
+  link faults (flips, drops, a stall, a reset, a lost and a duplicated batch): the files must be
+  identical;
 - the PSNR (default solver) a 10-second scan reaches with ``noise=realistic&photons=20000``
   and with the default photons: 300 patterns frame by frame beside 7,200 bit-plane patterns.
 
@@ -144,9 +146,15 @@ FULL = ScanPlan.from_ratio(BIG, 0.4, seed=0)
 PLANES = "offscreen?bitplanes=24&clock=60"
 FRAMES = "offscreen?clock=60"
 TRIGGERED = "trigger=rising&integration_us=400&samples=4"
+"""a reading inside a 694 us plane (24 at 60 Hz)"""
+TRIGGERED_FAST = "trigger=rising&integration_us=100&samples=2"
+"""inside a 333 us plane (24 at 125 Hz: 3,000 readings a second)"""
 TEN_SECONDS = {"frames": 300, "bitplanes": 7200}
 """patterns a 60 Hz projector shows in 10 s: 30 pairs a second, or 24 halves a frame"""
 FAULTS = "flip@40,drop@80,stall@120:0.3,reset@160,lose@200,dup@240"
+FAST = "offscreen?bitplanes=24&clock=125"
+LINK_PLAN = ScanPlan((32, 32), 6000, seed=0)
+LINK = "32x32, bitplanes=24 @125 Hz, board"
 
 
 def _timed(plan: ScanPlan, url: str, spec: str, out: Path) -> dict:
@@ -193,12 +201,12 @@ def bitplane_rows(folder: Path) -> tuple[dict, dict]:
         rows["frames, virtual board"] = _projected(_timed(short, url, FRAMES, folder / "vf.h5"))
         board = f"{url}?{TRIGGERED}"
         rows["bitplanes=24, virtual board"] = _timed(FULL, board, PLANES, folder / "vb.h5")
-        fast = PLANES.replace("clock=60", "clock=125")
-        rows["bitplanes=24 @125 Hz, virtual board"] = _timed(FULL, board, fast, folder / "v1.h5")
+        quick = f"{url}?{TRIGGERED_FAST}"
+        rows[LINK] = _timed(LINK_PLAN, quick, FAST, folder / "v1.h5")
     with virtual_board("off", FAULTS) as url:
-        faulty = _timed(FULL, f"{url}?{TRIGGERED}", fast, folder / "v2.h5")
+        faulty = _timed(LINK_PLAN, f"{url}?{TRIGGERED_FAST}", FAST, folder / "v2.h5")
     faulty["identical_to_fault_free"] = _same_measurements(folder / "v1.h5", folder / "v2.h5")
-    rows["bitplanes=24 @125 Hz, board, faults"] = faulty
+    rows[f"{LINK}, faults"] = faulty
     quality: dict[str, dict] = {}
     for photons in ("photons=20000", "default photons"):
         url = "sim://?scene=camera&noise=realistic" + (f"&{photons}" if "=" in photons else "")
@@ -219,8 +227,9 @@ def print_bitplanes(rows: dict, quality: dict) -> None:
             f"{name:38} {row['patterns_per_s']:>11.1f} {wall:>8} "
             f"{row['readings_per_s']:>11.1f} {row['remeasured']:>6}"
         )
-    print("* projected from a 300-pattern scan; again: video frames measured again")
-    faulty = rows["bitplanes=24 @125 Hz, board, faults"]
+    print("* projected from a 300-pattern scan; again: video frames measured again; the 32x32")
+    print("  rows scan 6,000 patterns (12,000 plane readings) through the board's streaming path")
+    faulty = rows[f"{LINK}, faults"]
     print(
         f"with faults ({FAULTS}): identical to the fault-free scan: "
         f"{faulty['identical_to_fault_free']}"

@@ -31,7 +31,9 @@ def frames_reference(tmp_path_factory):
     return _data(path)
 
 
-@pytest.mark.parametrize("faults", [None, "flip@3,drop@5,stall@7:0.4,reset@9,lose@11,dup@12"])
+@pytest.mark.parametrize(
+    "faults", [None, "flip@3,drop@5,stall@7:0.4,reset@9,lose@11,dup@12", "extra-edge@4"]
+)
 def test_a_bitplane_board_scan_equals_the_frame_by_frame_one(tmp_path, frames_reference, faults):
     with VirtualBoard("camera", make_model("off")[0], faults=faults) as board:
         summary = scan_single_pixel(
@@ -44,7 +46,9 @@ def test_a_bitplane_board_scan_equals_the_frame_by_frame_one(tmp_path, frames_re
     assert (summary.measured, summary.validated) == (120, 4)
     if faults:
         assert left == [], "every fault fired"
-        assert summary.loop.remeasured >= 5  # each fault cost its frame a second showing
+        # each fault but a duplicate cost its frame a second showing
+        lost = [fault for fault in faults.split(",") if not fault.startswith("dup")]
+        assert summary.loop.remeasured >= len(lost)
     else:
         assert summary.loop.remeasured == 0
 

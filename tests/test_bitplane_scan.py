@@ -155,3 +155,10 @@ def test_a_killed_bitplane_scan_resumes_to_the_uninterrupted_one(tmp_path, capsy
     other = ["scan", "single-pixel", "--out", str(path), "--resume", "--projector", "offscreen"]
     assert main(other) == 2
     assert "scanned with bitplanes" in capsys.readouterr().err
+
+
+def test_the_host_packs_the_bits_in_the_order_the_simulated_dlp_shows_them():
+    from dualpix.display.bitplanes import PLANE_BITS
+    from dualpix_sim.display import DLP_ORDER
+
+    assert PLANE_BITS == DLP_ORDER

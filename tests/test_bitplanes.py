@@ -10,7 +10,6 @@ from dualpix.display.bitplanes import (
     PLANE_BITS,
     pack_planes,
     plane_names,
-    plane_words,
     unpack_planes,
 )
 from dualpix.display.projector import ProjectorSettings
@@ -42,7 +41,6 @@ def test_the_bit_order_is_green_then_red_then_blue_least_significant_bit_first()
         expected = np.zeros(3, np.uint8)
         expected[channel] = value
         np.testing.assert_array_equal(pack_planes(planes)[0, 0], expected)
-    assert plane_words(np.ones((24, 1, 1), np.uint8))[0, 0] == (1 << 24) - 1
 
 
 @pytest.mark.parametrize("count", [1, 8, 23, 24])

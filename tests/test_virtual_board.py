@@ -23,7 +23,13 @@ from dualpix.hardware.links import SerialLink
 from dualpix.io.acquisition_file import read_acquisition
 from dualpix_device import protocol as P
 from dualpix_sim.board import VirtualBoard, make_model
-from dualpix_sim.faults import ANSWER_FAULTS, REQUEST_FAULTS, FaultPlan, FaultSpecError
+from dualpix_sim.faults import (
+    ANSWER_FAULTS,
+    REQUEST_FAULTS,
+    TRIGGER_FAULTS,
+    FaultPlan,
+    FaultSpecError,
+)
 from dualpix_sim.screen import ScreenPublisher, ScreenReader, new_screen_name
 
 GRID = (12, 12)
@@ -243,7 +249,7 @@ def test_docs_fault_table_lists_every_fault():
     doc = (Path(__file__).parents[1] / "docs" / "links.md").read_text(encoding="utf-8")
     table = doc.split("| fault |", 1)[1].split("\n\n", 1)[0]
     documented = set(re.findall(r"`([a-z-]+)@N", table))
-    assert documented == set(REQUEST_FAULTS + ANSWER_FAULTS)
+    assert documented == set(REQUEST_FAULTS + ANSWER_FAULTS + TRIGGER_FAULTS)
 
 
 def test_screen_follows_hosts_that_close_or_are_killed():

@@ -30,10 +30,17 @@ import numpy as np
 from dualpix_device import protocol as P
 from dualpix_device.firmware import Firmware
 from dualpix_sim.display import PlaneTiming
-from dualpix_sim.faults import ANSWER_FAULTS, REQUEST_FAULTS, FaultPlan, drop_byte, flip_bit
+from dualpix_sim.faults import (
+    ANSWER_FAULTS,
+    REQUEST_FAULTS,
+    TRIGGER_FAULTS,
+    FaultPlan,
+    drop_byte,
+    flip_bit,
+)
 from dualpix_sim.photodiode import PhotodiodeModel, SimPhotodiode, SimUrlError, take_model
 from dualpix_sim.scenes import load_scene
-from dualpix_sim.screen import ScreenReader, new_screen_name, word_planes
+from dualpix_sim.screen import ScreenReader, new_screen_name, word_rgb
 
 BOARD_NAME = "dualpix-sim"
 DEFAULT_BITS = 16
@@ -81,8 +88,8 @@ class _ScreenView:
     def read_frame(self):
         return self.frame
 
-    def read_planes(self):
-        return word_planes(self.frame, self.placement.planes)
+    def read_packed_frame(self):
+        return word_rgb(self.frame)
 
 
 class VirtualADC:
@@ -134,7 +141,8 @@ class VirtualADC:
 
     def latch_planes(self, first_edge: int) -> int | None:
         """Read the packed frame on the screen and keep each plane's code for its trigger
-        edge (``first_edge`` + plane); the frame's number, or None with no screen."""
+        edge (``first_edge`` + plane); the frame's number, or None with no screen (or one the
+        host was writing all the while)."""
         snapshot = self.reader.read() if self._photodiode is not None else None
         if snapshot is None:
             return None
@@ -202,19 +210,22 @@ class ScreenTrigger:
     On a bit-plane screen it is a DLP's per-pattern trigger output instead: each packed frame
     plays its planes one plane period apart from the moment the board sees it, a pulse at each
     plane's start, handed to the firmware one per poll once its time has come, with its own
-    tick. A frame the board never saw (two shown between polls) still pulses, with no reading
-    to take, so the firmware reports the plane readings as missed.
+    tick. A frame the board never saw (two shown between polls) still pulses, all its edges at
+    once with no reading to take, so the firmware reports its planes as missed (FLAG_OVERRUN).
     """
 
-    def __init__(self, reader: ScreenReader, adc=None, clock=None):
+    def __init__(self, reader: ScreenReader, adc=None, clock=None, faults=None):
         self.reader = reader
         self.adc = adc
         self.clock = clock
+        self.faults = faults
+        self.frames_seen = 0
+        """packed frames latched since power-on: what ``extra-edge@N`` counts"""
         self._handler = None
         self._edge = P.EDGE_RISING
         self._seen: int | None = None
-        self._due: list[int] = []
-        """ticks of the plane edges still to come, in order"""
+        self._due: list[tuple[int, int]] = []
+        """(tick, pulses) of the plane edges still to come, in order"""
         self._edges = 0
 
     def arm(self, edge: int, handler) -> None:
@@ -232,30 +243,41 @@ class ScreenTrigger:
         shown = self.reader.frame_number()
         if self._handler is None or shown is None:
             return
+        if self.adc is not None and self.adc.planes:
+            self._plane_poll(shown)
+            return
         pulses = shown - (self._seen if self._seen is not None else shown)
         self._seen = shown
-        if self.adc is not None and self.adc.planes:
-            self._plane_pulses(max(pulses, 0))
-            return
         edges = bool(self._edge & P.EDGE_RISING) + bool(self._edge & P.EDGE_FALLING)
         for _ in range(max(pulses, 0) * edges):
             self._handler()
 
-    def _plane_pulses(self, frames: int) -> None:
+    def _plane_poll(self, shown: int) -> None:
+        """Queue the planes of a newly shown frame (once its planes are latched; a frame the
+        host was still writing is taken at the next poll), then hand out one due edge."""
         clock, planes = self.clock, self.adc.planes
-        if frames:
-            period_us = 1e6 / (self.reader.geometry.rate * planes)
-            now = clock.ticks_us()
-            for _ in range(frames - 1):  # frames shown and replaced before the board saw them
-                for _ in range(planes):
-                    self._edges += 1
-                    self._handler(now)
-            start = clock.ticks_add(self._due[-1], round(period_us)) if self._due else now
-            self.adc.latch_planes(self._edges + len(self._due))
-            self._due += [clock.ticks_add(start, round(i * period_us)) for i in range(planes)]
-        if self._due and clock.ticks_diff(clock.ticks_us(), self._due[0]) >= 0:
-            self._edges += 1
-            self._handler(self._due.pop(0))
+        now = clock.ticks_us()
+        if self._seen is None:  # armed before the screen was up: its frame now is no new one
+            self._seen = shown
+        if shown != self._seen:
+            missed = max(shown - self._seen - 1, 0)
+            queued = self._edges + sum(count for _, count in self._due)
+            if self.adc.latch_planes(queued + missed * planes) == shown:
+                period_us = 1e6 / (self.reader.geometry.rate * planes)
+                if missed:  # frames replaced before the board saw them: their edges at once
+                    self._due.append((now, missed * planes))
+                start = clock.ticks_add(self._due[-1][0], round(period_us)) if self._due else now
+                due = [(clock.ticks_add(start, round(i * period_us)), 1) for i in range(planes)]
+                if self.faults and self.faults.take(TRIGGER_FAULTS, self.frames_seen):
+                    due.insert(min(7, planes), (clock.ticks_add(start, round(6.5 * period_us)), 1))
+                self.frames_seen += 1
+                self._due += due
+                self._seen = shown
+        if self._due and clock.ticks_diff(now, self._due[0][0]) >= 0:
+            tick, count = self._due.pop(0)
+            for _ in range(count):  # a burst: the firmware takes the last, flagged as overrun
+                self._edges += 1
+                self._handler(tick)
 
 
 class _FirmwareLink:
@@ -297,8 +319,8 @@ class VirtualBoard:
         self.reader = ScreenReader(self.screen)
         self.adc = VirtualADC(array, model or PhotodiodeModel(), seed, self.reader, record)
         self.clock = HostClock()
-        self.trigger = ScreenTrigger(self.reader, self.adc, self.clock)
         self.faults = faults if isinstance(faults, FaultPlan) else FaultPlan.parse(faults)
+        self.trigger = ScreenTrigger(self.reader, self.adc, self.clock, self.faults)
         self.link_path = os.fspath(link) if link is not None else None
         self.path: str | None = None
         self.firmware: Firmware | None = None

@@ -15,6 +15,7 @@ from dualpix_sim.display import (
     DisplayModel,
     PlaneTiming,
     VirtualDisplay,
+    dlp_planes,
     take_display,
 )
 from dualpix_sim.photodiode import (
@@ -81,7 +82,7 @@ class SimCamera:
         edge): ``tags`` holds (pattern index, half) per plane, None for a plane not read. An
         image's levels are a frame's of the same grid, its photons the plane's share. Returns a
         function that gives the images, as :meth:`SimPhotodiode.measure_planes`."""
-        planes = self.screen.read_planes()[: len(tags)]
+        planes = dlp_planes(self.screen.read_packed_frame(), len(tags))
         share = self.planes.photon_share
         images = []
         for plane, tag in zip(planes, tags, strict=True):

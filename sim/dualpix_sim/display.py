@@ -154,6 +154,21 @@ class PlaneTiming:
         return [shown_at + i * self.period for i in range(self.planes)]
 
 
+DLP_ORDER = tuple((channel, bit) for channel in (1, 0, 2) for bit in range(8))
+"""the simulated controller's display order of the 24 bits of an RGB video frame, as (RGB
+channel, bit): G0..G7, R0..R7, B0..B7, bit 0 the least significant (a DLPC350's 1-bit pattern
+numbers, TI DLPU010 Table 2-70). It belongs to the simulated hardware, as the real order belongs
+to the controller: a host that packs the bits otherwise is caught by the simulator's scans."""
+
+
+def dlp_planes(frame: np.ndarray, count: int) -> np.ndarray:
+    """The first ``count`` planes a DLP shows of an (h, w, 3) uint8 RGB video frame, in
+    :data:`DLP_ORDER`: (count, h, w) uint8 of 0/1."""
+    bits = np.unpackbits(frame, axis=2, bitorder="little")  # channel c, bit b at 8 c + b
+    order = [8 * channel + bit for channel, bit in DLP_ORDER[:count]]
+    return np.ascontiguousarray(np.moveaxis(bits[..., order], 2, 0))
+
+
 def take_planes(params: dict[str, str], where: str, parse_number, screen) -> PlaneTiming | None:
     """Remove the plane timing from a URL's ``params``; the DLP the sensor watches, or None
     when the screen shows one frame per video frame (then the timing must not be given)."""

@@ -22,12 +22,22 @@ Answer faults (board -> host), at the N-th RESULT:
 - ``dup``: send the answer twice;
 - ``late:S``: hold the answer back until just after the next RESULT (so it reaches the host
   while it waits for a later answer), or for S seconds if no RESULT comes sooner.
+
+In a plane stream (BATCH_START) there are no MEASUREs or RESULTs: N counts the STREAM_BATCH
+frames the board sends; the answer faults hit that batch, ``stall`` holds the board's output for
+S seconds, ``reset`` and ``vanish`` drop the batch and reboot or close the port. One fault is
+the DLP's, not the link's:
+
+- ``extra-edge``: a spurious pulse on the trigger input halfway into the 7th plane of the N-th
+  packed frame the board sees (a glitch on the cable): every later reading of that stream
+  belongs to the plane before.
 """
 
 from dataclasses import dataclass, field
 
 REQUEST_FAULTS = ("flip-in", "drop-in", "lose-in", "stall", "reset", "vanish")
 ANSWER_FAULTS = ("flip", "drop", "lose", "dup", "late")
+TRIGGER_FAULTS = ("extra-edge",)
 TIMED = ("stall", "vanish", "late")
 DEFAULT_SECONDS = {"stall": 1.0, "vanish": 0.5, "late": 1.0}
 
@@ -55,10 +65,10 @@ class FaultPlan:
         faults = []
         for item in filter(None, (part.strip() for part in (spec or "").split(","))):
             kind, at_sign, rest = item.partition("@")
-            if not at_sign or kind not in REQUEST_FAULTS + ANSWER_FAULTS:
+            if not at_sign or kind not in REQUEST_FAULTS + ANSWER_FAULTS + TRIGGER_FAULTS:
                 raise FaultSpecError(
                     f"fault {item!r}: write KIND@N or KIND@N:SECONDS with KIND one of "
-                    f"{', '.join(REQUEST_FAULTS + ANSWER_FAULTS)}"
+                    f"{', '.join(REQUEST_FAULTS + ANSWER_FAULTS + TRIGGER_FAULTS)}"
                 )
             index, colon, seconds = rest.partition(":")
             try:

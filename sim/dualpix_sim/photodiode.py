@@ -17,6 +17,7 @@ from dualpix_sim.display import (
     DisplayModel,
     PlaneTiming,
     VirtualDisplay,
+    dlp_planes,
     take_display,
     take_planes,
 )
@@ -243,11 +244,12 @@ def take_dlp(params: dict[str, str], where: str, screen) -> PlaneTiming | None:
 
 
 def plane_lights(screen, weights: np.ndarray, count: int) -> np.ndarray:
-    """Σ plane · weights for the first ``count`` bit planes on ``screen``: the light each plane
-    of the packed frame shown sends through ``weights`` (a frame-sized array), float64."""
+    """Σ plane · weights for the first ``count`` bit planes the simulated DLP shows of the
+    packed frame on ``screen``: the light each sends through ``weights`` (frame-sized)."""
     # the product and sum a grey frame of the same grid gets, element for element, so a plane
     # and a frame read the same bits (and no BLAS: its threads fight the GL driver's)
-    return np.array([np.multiply(plane, weights).sum() for plane in screen.read_planes()[:count]])
+    planes = dlp_planes(screen.read_packed_frame(), count)
+    return np.array([np.multiply(plane, weights).sum() for plane in planes])
 
 
 def frame_clock(screen) -> tuple[int, float]:

@@ -20,8 +20,8 @@ exactly what ``OffscreenProjector.read_frame()`` returned::
     64      float32  video frames per second of a bit-plane projector (its clock; 60 without)
     68      4 bytes  zero
     72      float32  frame height x frame width values: grey levels in [0, 1], or with planes
-                     each pixel's planes as an integer, plane i in bit i (exact in float32 up to
-                     24 bits), in the order the DLP shows them
+                     each pixel's RGB bytes as one integer R + 256 G + 65536 B (exact in
+                     float32: 24 bits), the video frame a DLP unpacks into its planes
 
 A reader copies the frame and re-reads the lock; a changed or odd lock means the host was
 writing, and the copy is taken again. The frame number lets the board check that each new
@@ -200,7 +200,7 @@ class ScreenPublisher:
 
     def publish(self, projector) -> None:
         if self.geometry.planes:
-            self.write(plane_words(projector.read_planes()), projector.frames_shown)
+            self.write(rgb_words(projector.read_packed_frame()), projector.frames_shown)
         else:
             self.write(projector.read_frame(), projector.frames_shown)
 
@@ -352,15 +352,12 @@ class ScreenReader:
             self._detach()
 
 
-def plane_words(planes: np.ndarray) -> np.ndarray:
-    """(N, h, w) 0/1 planes as one float32 per pixel holding plane i in bit i."""
-    words = np.zeros(planes.shape[1:], np.uint32)
-    for i, plane in enumerate(planes):
-        words |= plane.astype(np.uint32) << np.uint32(i)
-    return words.astype(np.float32)
+def rgb_words(frame: np.ndarray) -> np.ndarray:
+    """An (h, w, 3) uint8 RGB frame as one float32 per pixel, R + 256 G + 65536 B."""
+    rgb = frame.astype(np.uint32)
+    return (rgb[..., 0] | rgb[..., 1] << 8 | rgb[..., 2] << 16).astype(np.float32)
 
 
-def word_planes(words: np.ndarray, count: int) -> np.ndarray:
-    """The inverse of :func:`plane_words`: (count, h, w) uint8 of 0/1."""
-    bits = words.astype(np.uint32)
-    return np.stack([((bits >> np.uint32(i)) & 1).astype(np.uint8) for i in range(count)])
+def word_rgb(words: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`rgb_words`."""
+    return words.astype("<u4").view(np.uint8).reshape(*words.shape, 4)[..., :3]

@@ -42,10 +42,10 @@ def pack_planes(planes) -> np.ndarray:
     """``planes`` ((N, h, w) of 0/1, N ≤ 24) as one (h, w, 3) uint8 RGB frame: plane i in bit
     ``PLANE_BITS[i]``; the bits of planes past N are 0."""
     stack = _stack(planes).astype(np.uint8)
-    frame = np.zeros((*stack.shape[1:], 3), np.uint8)
+    channels = np.zeros((3, *stack.shape[1:]), np.uint8)  # one contiguous byte plane each
     for plane, (channel, bit) in zip(stack, PLANE_BITS, strict=False):
-        frame[..., channel] |= plane << np.uint8(bit)
-    return frame
+        channels[channel] |= plane << np.uint8(bit)
+    return np.ascontiguousarray(np.moveaxis(channels, 0, 2))
 
 
 def unpack_planes(frame, count: int = MAX_PLANES) -> np.ndarray:
@@ -58,17 +58,6 @@ def unpack_planes(frame, count: int = MAX_PLANES) -> np.ndarray:
         )
     if not (1 <= count <= MAX_PLANES):
         raise DualpixError(f"bit-plane count {count} must be 1..{MAX_PLANES}")
-    return np.stack(
-        [
-            (frame[..., channel] >> np.uint8(bit)) & np.uint8(1)
-            for channel, bit in PLANE_BITS[:count]
-        ]
-    )
-
-
-def plane_words(planes) -> np.ndarray:
-    """``planes`` ((N, h, w) of 0/1) as one uint32 per cell with plane i in bit i: what the
-    projector uploads, its shader moving bit i to ``PLANE_BITS[i]``."""
-    stack = _stack(planes).astype(np.uint32)
-    shifts = np.arange(stack.shape[0], dtype=np.uint32)[:, None, None]
-    return np.bitwise_or.reduce(stack << shifts, axis=0)
+    bits = np.unpackbits(frame, axis=2, bitorder="little")  # channel c, bit b at 8 c + b
+    order = [8 * channel + bit for channel, bit in PLANE_BITS[:count]]
+    return np.ascontiguousarray(np.moveaxis(bits[..., order], 2, 0))

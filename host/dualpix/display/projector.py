@@ -25,7 +25,7 @@ from urllib.parse import parse_qsl
 
 import numpy as np
 
-from dualpix.display.bitplanes import MAX_PLANES, PLANE_BITS, plane_words, unpack_planes
+from dualpix.display.bitplanes import MAX_PLANES, pack_planes, unpack_planes
 from dualpix.display.frame_timing import FrameTimer, SimulatedVsync
 from dualpix.display.gl import TexturedQuad
 from dualpix.errors import DualpixError
@@ -46,21 +46,15 @@ void main() {
 """
 _PACKED_FRAGMENT = """
 #version 330
-uniform usampler2D planes;
-uniform uvec3 weight[PLANES];
+uniform sampler2D frame;
 in vec2 uv;
 out vec4 colour;
 void main() {
-    uint word = texture(planes, uv).r;
-    uvec3 bits = uvec3(0u);
-    for (int i = 0; i < PLANES; ++i) {
-        bits |= weight[i] * ((word >> uint(i)) & 1u);
-    }
-    colour = vec4(vec3(bits) / 255.0, 1.0);
+    colour = vec4(texture(frame, uv).rgb, 1.0);
 }
-""".replace("PLANES", str(MAX_PLANES))
-"""a packed frame: bit i of a cell's word (plane i) is written to bit ``PLANE_BITS[i]`` of the
-pixel, ``weight[i]`` holding that bit's value in its channel"""
+"""
+"""a packed frame: each cell's RGB bytes, packed by :func:`pack_planes`, copied to its pixels
+(a byte read as byte / 255 and written back rounded is the same byte)"""
 GREY_OPTIONS = ("black", "white", "gamma", "channel")
 """the options that make a 0/1 frame into light, meaningless for bit planes"""
 AUTO_CELL = 2
@@ -185,10 +179,6 @@ class Projector:
         """binary frames per packed video frame; 0: frame by frame"""
         if self.bitplanes:
             self._quad = TexturedQuad(ctx, _PACKED_FRAGMENT)
-            weights = [[0, 0, 0] for _ in PLANE_BITS]
-            for weight, (channel, bit) in zip(weights, PLANE_BITS, strict=True):
-                weight[channel] = 1 << bit
-            self._quad.program["weight"].write(np.array(weights, dtype="u4").tobytes())
         else:
             self._quad = TexturedQuad(ctx, _FRAGMENT)
             self._quad.program["black"].value = settings.black
@@ -230,8 +220,9 @@ class Projector:
             self._fbo = self._ctx.framebuffer(color_attachments=[frame])
         if self._texture is not None:
             self._texture.release()
-        # packed: one uint32 per cell, plane i in bit i (an integer texture: NEAREST only)
-        self._texture = self._ctx.texture((gw, gh), 1, dtype="u4" if self.bitplanes else "f1")
+        # packed: each cell's three bytes, the planes already in their bits
+        components = 3 if self.bitplanes else 1
+        self._texture = self._ctx.texture((gw, gh), components, dtype="f1", alignment=1)
         self._texture.filter = (self._moderngl.NEAREST, self._moderngl.NEAREST)
         self._texture.repeat_x = self._texture.repeat_y = False
         return self.placement
@@ -271,7 +262,7 @@ class Projector:
                 raise DualpixError(
                     f"bit plane {grid.shape} does not match the placed {self.placement.grid_shape}"
                 )
-        self._texture.write(np.ascontiguousarray(plane_words(np.stack(grids))).tobytes())
+        self._texture.write(np.ascontiguousarray(pack_planes(np.stack(grids))).tobytes())
         self._draw()
 
     def _do_show(self, grid: np.ndarray) -> None:

@@ -60,6 +60,8 @@ class _Series:
     def __init__(self, group, completed: int | None = None):
         self.group = group
         self.count = len(group["patterns"])
+        self.shape = group["positive"].shape[1:]
+        """one measurement's shape (looked up once: an h5py lookup per pattern is slow)"""
         self.completed = int(group.attrs["completed"]) if completed is None else completed
         self.pending: list[tuple[np.ndarray, np.ndarray]] = []
 
@@ -104,7 +106,7 @@ class _Series:
                 f"{'validation ' if self.group.name != '/' else ''}patterns already measured"
             )
         halves = (np.asarray(positive), np.asarray(negative))
-        expected = self.group["positive"].shape[1:]
+        expected = self.shape
         for half in halves:
             if half.shape != expected:
                 raise DualpixError(
