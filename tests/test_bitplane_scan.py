@@ -162,3 +162,18 @@ def test_the_host_packs_the_bits_in_the_order_the_simulated_dlp_shows_them():
     from dualpix_sim.display import DLP_ORDER
 
     assert PLANE_BITS == DLP_ORDER
+
+
+def test_calibrate_refuses_a_bitplane_projector_in_one_line(capsys):
+    argv = ["calibrate", "--sensor", "sim://", "--projector", "offscreen?bitplanes=24"]
+    assert main([*argv, "--flashes", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "calibrate times whole frames" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_bitplane_scan_through_the_window_equals_its_frame_by_frame_scan(on_xvfb, tmp_path):
+    sensor = "sim://?scene=camera"
+    scan_single_pixel(PLAN, sensor, "window:0", tmp_path / "f.h5", progress=False)
+    packed = "window:0?bitplanes=24&clock=60"
+    scan_single_pixel(PLAN, sensor, packed, tmp_path / "b.h5", progress=False)
+    assert_same_data(tmp_path / "b.h5", tmp_path / "f.h5")

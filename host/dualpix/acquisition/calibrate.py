@@ -49,6 +49,12 @@ def calibrate(
     if not (10.0 <= window_ms <= 10000.0):
         raise DualpixError(f"--window {window_ms} ms must be 10..10000 ms")
     with open_projector(projector_spec) as projector:
+        if projector.bitplanes:
+            raise DualpixError(
+                f"calibrate times whole frames; {projector_spec!r} shows bit planes, which a scan "
+                "times itself: calibrate with the projector spec without bitplanes= and check the "
+                "planes with docs/hardware.md's first bit-plane scan checklist"
+            )
         projector.place(grid_shape, region)
         sensor = open_sensor(sensor_url, projector)
         try:
