@@ -34,7 +34,7 @@ class LoopReport:
 
 FRAME_ATTEMPTS = 8
 """tries at one bit-plane video frame before the scan stops"""
-_LOST_PLANES = (
+LOST_PLANES = (
     f"{FRAME_ATTEMPTS} tries in a row at one video frame lost plane readings (missed or extra "
     "trigger edges); check the DLP's trigger output and its wiring to the sensor "
     "(docs/hardware.md); the file keeps the patterns measured so far"
@@ -137,7 +137,7 @@ class ScanLoop:
                     failures += 1
                     self.report.remeasured += 1
                     if failures >= FRAME_ATTEMPTS:
-                        raise DualpixError(_LOST_PLANES)
+                        raise DualpixError(LOST_PLANES)
                     queue.extendleft(reversed(shown[0] + (frame or [])))
                     shown = None
                     continue

@@ -11,14 +11,15 @@ from pathlib import Path
 
 import numpy as np
 
-from dualpix.acquisition.loop import FRAME_ATTEMPTS, LoopReport, ScanLoop
+from dualpix.acquisition.loop import LoopReport, ScanLoop
+from dualpix.acquisition.plane_mode import check_plane_mode, projector_mode, reference_reading
 from dualpix.acquisition.preview import Preview
 from dualpix.acquisition.progress import ProgressBar
 from dualpix.display.frame_timing import FrameStats
 from dualpix.display.spec import open_projector
 from dualpix.errors import DualpixError
 from dualpix.hardware.cameras import open_camera
-from dualpix.hardware.interfaces import ground_truth_of, reads_planes
+from dualpix.hardware.interfaces import ground_truth_of
 from dualpix.hardware.sensors import open_sensor
 from dualpix.io.acquisition_file import read_header
 from dualpix.io.acquisition_writer import AcquisitionWriter, check_free_space, planned_bytes
@@ -262,7 +263,7 @@ def _scan(mode, plan, url, projector_spec, out: Path, options: ScanOptions) -> S
         opener = open_sensor if mode == "single-pixel" else open_camera
         sensor = opener(setup.url, projector)
         try:
-            _check_plane_mode(mode, projector, sensor, setup, options)
+            check_plane_mode(mode, projector, sensor, setup, options)
             if options.resume:
                 writer = AcquisitionWriter.reopen(out)
             else:
@@ -335,7 +336,7 @@ def _create(mode, plan: ScanPlan, setup: _Setup, placement, projector, sensor, o
     attrs = {
         "sensor": setup.url,
         "projector": setup.projector_spec,
-        "projector_mode": _projector_mode(projector),
+        "projector_mode": projector_mode(projector),
         "bitplanes": projector.bitplanes,
         "region": np.asarray(placement.region, dtype=np.int64),
         "cell": placement.cell,
@@ -343,8 +344,12 @@ def _create(mode, plan: ScanPlan, setup: _Setup, placement, projector, sensor, o
         "wait_ms": options.wait * 1e3,
         **{f"sensor_{k}": v for k, v in sensor.describe().items()},
     }
-    dark = _reference(projector, sensor, np.zeros(plan.grid_shape, np.uint8), "dark", options)
-    flood = _reference(projector, sensor, np.ones(plan.grid_shape, np.uint8), "flood", options)
+    dark = reference_reading(
+        projector, sensor, np.zeros(plan.grid_shape, np.uint8), "dark", options
+    )
+    flood = reference_reading(
+        projector, sensor, np.ones(plan.grid_shape, np.uint8), "flood", options
+    )
     _check_room(plan, out, dark.shape)
     writer = AcquisitionWriter(
         out,
@@ -361,61 +366,3 @@ def _create(mode, plan: ScanPlan, setup: _Setup, placement, projector, sensor, o
     for name, value in ground_truth_of(sensor).items():
         writer.write_dataset(f"ground_truth/{name}", value.astype(np.float32))
     return writer
-
-
-def _reference(projector, sensor, grid: np.ndarray, half: str, options) -> np.ndarray:
-    """The dark or flood reading: a blank or lit frame, or the first plane of a packed frame
-    (so it has the exposure, and the photons, of every other plane)."""
-    if projector.bitplanes:
-        for _ in range(FRAME_ATTEMPTS):
-            projector.show_planes([grid])
-            values = sensor.measure_planes([(0, half)])()
-            if values is not None:
-                return np.asarray(values[0], dtype=np.float32)
-        raise DualpixError(f"the sensor lost the {half} plane's reading {FRAME_ATTEMPTS} times")
-    if half == "dark":
-        projector.blank()
-    else:
-        projector.show(grid)
-    time.sleep(options.wait)
-    return np.asarray(sensor.measure(0, half), dtype=np.float32)
-
-
-def _projector_mode(projector) -> str:
-    """How halves reach the display, as the file records it (docs/formats.md)."""
-    return "bitplanes" if projector.bitplanes else "frames"
-
-
-def _check_plane_mode(mode: str, projector, sensor, setup: _Setup, options: ScanOptions) -> None:
-    """A bit-plane scan needs a sensor triggered by the planes, one reading per plane and no
-    software wait; a resumed scan keeps the projector mode it was started in (the photons per
-    reading differ between the modes)."""
-    if setup.stored_mode not in (None, _projector_mode(projector)):
-        raise DualpixError(
-            f"--resume: the file was scanned with {setup.stored_mode} ("
-            f"{setup.projector_spec!r} gives {_projector_mode(projector)}); resume with a "
-            "projector of the same mode and bitplanes="
-        )
-    if not projector.bitplanes:
-        return
-    n = projector.bitplanes
-    if setup.stored_mode is not None and setup.stored_planes not in (None, n):
-        raise DualpixError(
-            f"--resume: the file was scanned with bitplanes={setup.stored_planes}, not {n}; "
-            "resume with the same bitplanes="
-        )
-    if mode != "single-pixel":
-        raise DualpixError(
-            f"bitplanes={n} is for single-pixel scans (a camera does not take 1,440 frames a "
-            "second); scan transport with a projector without bitplanes"
-        )
-    if not reads_planes(sensor):
-        raise DualpixError(
-            f"{setup.url} cannot read bit planes (no reading per DLP trigger edge); use a board "
-            "with trigger=rising or falling, sim:// or camera://sim, or leave bitplanes out"
-        )
-    if options.repeats != 1 or options.wait:
-        raise DualpixError(
-            f"bitplanes={n} reads each plane once at its trigger edge: --repeats and --wait do "
-            "not apply; leave them out (a board's samples= and settle_us= set the reading)"
-        )
