@@ -248,8 +248,12 @@ def plane_lights(screen, weights: np.ndarray, count: int) -> np.ndarray:
     packed frame on ``screen``: the light each sends through ``weights`` (frame-sized)."""
     # the product and sum a grey frame of the same grid gets, element for element, so a plane
     # and a frame read the same bits (and no BLAS: its threads fight the GL driver's)
-    planes = dlp_planes(screen.read_packed_frame(), count)
-    return np.array([np.multiply(plane, weights).sum() for plane in planes])
+    product = np.empty(weights.shape)
+    lights = []
+    for plane in dlp_planes(screen.read_packed_frame(), count):
+        np.multiply(plane, weights, out=product)
+        lights.append(product.sum())
+    return np.array(lights)
 
 
 def frame_clock(screen) -> tuple[int, float]:
