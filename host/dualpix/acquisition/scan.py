@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from dualpix.acquisition.loop import LoopReport, ScanLoop
+from dualpix.acquisition.plane_mode import check_plane_mode, projector_mode, reference_reading
 from dualpix.acquisition.preview import Preview
 from dualpix.acquisition.progress import ProgressBar
 from dualpix.display.frame_timing import FrameStats
@@ -155,6 +156,10 @@ class _Setup:
     """readings per half, from the caller or the file resumed"""
     wait: float = 0.0
     """seconds to wait before each reading, from the caller or the file resumed"""
+    stored_mode: str | None = None
+    """the projector mode of the file being resumed (``frames``, ``bitplanes``)"""
+    stored_planes: int | None = None
+    """its bitplanes"""
 
 
 def _setup(mode: str, plan, url, projector_spec, out: Path, options: ScanOptions) -> _Setup:
@@ -201,7 +206,16 @@ def _setup(mode: str, plan, url, projector_spec, out: Path, options: ScanOptions
         wait=options.wait
         if options.wait is not None
         else _stored_number(attrs, "wait_ms", 0) / 1e3,
+        stored_mode=_stored_text(attrs, "projector_mode", "frames"),
+        stored_planes=int(_stored_number(attrs, "bitplanes", 0)),
     )
+
+
+def _stored_text(attrs: dict, name: str, default: str) -> str:
+    """A text attribute of the resumed file, or ``default`` (files from before it existed)."""
+    value = attrs.get(name)
+    value = value.decode() if isinstance(value, bytes) else value
+    return value if isinstance(value, str) else default
 
 
 def _stored_number(attrs: dict, name: str, default: float):
@@ -249,6 +263,7 @@ def _scan(mode, plan, url, projector_spec, out: Path, options: ScanOptions) -> S
         opener = open_sensor if mode == "single-pixel" else open_camera
         sensor = opener(setup.url, projector)
         try:
+            check_plane_mode(mode, projector, sensor, setup, options)
             if options.resume:
                 writer = AcquisitionWriter.reopen(out)
             else:
@@ -321,18 +336,20 @@ def _create(mode, plan: ScanPlan, setup: _Setup, placement, projector, sensor, o
     attrs = {
         "sensor": setup.url,
         "projector": setup.projector_spec,
+        "projector_mode": projector_mode(projector),
+        "bitplanes": projector.bitplanes,
         "region": np.asarray(placement.region, dtype=np.int64),
         "cell": placement.cell,
         "repeats": options.repeats,
         "wait_ms": options.wait * 1e3,
         **{f"sensor_{k}": v for k, v in sensor.describe().items()},
     }
-    projector.blank()
-    time.sleep(options.wait)
-    dark = np.asarray(sensor.measure(0, "dark"), dtype=np.float32)
-    projector.show(np.ones(plan.grid_shape, dtype=np.uint8))
-    time.sleep(options.wait)
-    flood = np.asarray(sensor.measure(0, "flood"), dtype=np.float32)
+    dark = reference_reading(
+        projector, sensor, np.zeros(plan.grid_shape, np.uint8), "dark", options
+    )
+    flood = reference_reading(
+        projector, sensor, np.ones(plan.grid_shape, np.uint8), "flood", options
+    )
     _check_room(plan, out, dark.shape)
     writer = AcquisitionWriter(
         out,
