@@ -10,8 +10,13 @@ simulated card scene, noise-free. Measured in one run:
     afresh, timed on a random sample of lit pixels and extrapolated to all lit pixels. Its
     relighting error on the held-out patterns is measured on that sample, and so is the
     command's (from the transport it wrote), so the two errors compare like with like.
-Scenes: interreflection off and on; with it on, the DB8 basis (Eq. 9) is compared too, and
-``--basis auto`` (space or DB8 per pixel; each JSON row has the pixels in each basis).
+Scenes: interreflection off and on (``--scene card``, the default, or ``--scene corner``),
+each reconstructed by the default (sparse cells plus the global part) and with
+``--no-global-light`` (sparse rows only, the paper's Eq. 8 and the default before the global
+part). Beside the held-out random halves, every row relights structured patterns (two half
+planes, a checker, a spot, a photograph) and the flood against the scene's true T, over all
+camera pixels. ``--noise F`` adds camera noise: Gaussian, F x the brightest half-lit pixel,
+to every image of the scan.
 The load average is printed with every row: timings on a shared machine are only as good as
 the load lets them be. Prints a table, then one JSON line with every figure.
 
@@ -34,19 +39,23 @@ from dualpix.io.acquisition_writer import AcquisitionWriter
 from dualpix.patterns import bernoulli_signs, halves, pack_signs
 from dualpix.reconstruction.solvers import comparable_group
 from dualpix.reconstruction.transport.light_transport import load_transports
-from dualpix_sim.transport_scene import make_scene
+from dualpix_sim.scenes import fit_to_region, load_scene
+from dualpix_sim.transport_scene import SCENES, make_scene
 
 HELD_OUT = 20
 REFERENCE_SAMPLE = 100
 BATCH = 50
 
 
-def write_scan(path: Path, scene, count: int, seed: int = 1) -> None:
-    """Noise-free camera images of ``scene`` under both halves of every pattern."""
+def write_scan(path: Path, scene, count: int, noise: float, seed: int = 1) -> None:
+    """Camera images of ``scene`` under both halves of every pattern, with Gaussian noise of
+    ``noise`` x the brightest half-lit pixel (0: noise-free)."""
     grid = scene.projector_shape
     camera = scene.camera_shape
     signs = bernoulli_signs(seed, grid, count)
     held = bernoulli_signs(seed, grid, HELD_OUT, start=count)
+    rng = np.random.default_rng(seed)
+    sigma = noise * float(scene.render(np.full(grid[0] * grid[1], 0.5)).max())
     with AcquisitionWriter(
         path, "transport", grid, seed, pack_signs(signs), camera, None, pack_signs(held)
     ) as writer:
@@ -57,6 +66,9 @@ def write_scan(path: Path, scene, count: int, seed: int = 1) -> None:
                 lit = np.stack([halves(r, grid)[0].ravel() for r in batch], axis=1)
                 up = scene.render(lit.astype(np.float64))
                 down = scene.render(1.0 - lit)
+                if sigma:
+                    up = up + rng.normal(0.0, sigma, up.shape)
+                    down = down + rng.normal(0.0, sigma, down.shape)
                 for j in range(len(batch)):
                     append(up[:, j].reshape(camera), down[:, j].reshape(camera))
 
@@ -123,6 +135,20 @@ def held_out(scan: Path, sample: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lights.astype(np.float64), photos
 
 
+def structured_lights(grid: tuple[int, int]) -> np.ndarray:
+    """Two half planes, a checker of 8 x 8 squares, a spot and a photograph, (5, h*w)."""
+    yy, xx = np.mgrid[: grid[0], : grid[1]]
+    photo = fit_to_region(load_scene("camera"), grid[1], grid[0])
+    lights = [
+        xx < grid[1] // 2,
+        yy < grid[0] // 3,
+        (xx * 8 // grid[1] + yy * 8 // grid[0]) % 2 == 0,
+        (xx - grid[1] / 3) ** 2 + (yy - grid[0] / 2) ** 2 < (grid[0] / 10) ** 2,
+        photo,
+    ]
+    return np.stack([np.asarray(light, dtype=np.float64).ravel() for light in lights])
+
+
 def relative_error(estimate: np.ndarray, measured: np.ndarray) -> float:
     return float(np.linalg.norm(estimate - measured) / np.linalg.norm(measured))
 
@@ -136,34 +162,42 @@ def main() -> None:
     parser.add_argument("--camera", type=int, default=256)
     parser.add_argument("--grid", type=int, default=256)
     parser.add_argument("--patterns", type=int, default=1000)
+    parser.add_argument("--scene", choices=SCENES, default="card")
+    parser.add_argument("--noise", type=float, default=0.0)
     args = parser.parse_args()
-    cases = [("off", 0.0, "identity")] + [("on", None, b) for b in ("identity", "db8", "auto")]
+    cases = [
+        (label, strength, model)
+        for label, strength in (("off", 0.0), ("on", None))
+        for model in ("global", "sparse")
+    ]
     rows = []
     print(
-        f"{'interrefl.':>10} {'basis':>8} | {'lit px':>7} {'seconds':>8} {'peak GiB':>8} "
-        f"{'load':>5} | {'relight %':>9} {'sample %':>8} | {'reference s':>11} {'sample %':>8} "
-        f"{'speed-up':>8}"
+        f"{'interrefl.':>10} {'model':>7} | {'lit px':>7} {'seconds':>8} {'peak GiB':>8} "
+        f"{'load':>5} | {'relight %':>9} {'struct. %':>9} {'flood %':>7} {'sample %':>8} | "
+        f"{'reference s':>11} {'sample %':>8} {'speed-up':>8}"
     )
     with tempfile.TemporaryDirectory() as workdir:
         work = Path(workdir)
         scenes = {}
-        for label, strength, basis in cases:
+        structured = structured_lights((args.grid, args.grid))
+        for label, strength, model in cases:
             if label not in scenes:
                 options = {} if strength is None else {"interreflection": strength}
                 scene = make_scene(
-                    "card", (args.camera, args.camera), (args.grid, args.grid), **options
+                    args.scene, (args.camera, args.camera), (args.grid, args.grid), **options
                 )
                 scan = work / f"scan-{label}.h5"
-                write_scan(scan, scene, args.patterns)
+                write_scan(scan, scene, args.patterns, args.noise)
                 sample, reference_rows, per_pixel = reference(scene, args.patterns)
                 lights, photos = held_out(scan, sample)
                 reference_error = relative_error(lights @ reference_rows.T, photos)
                 scenes[label] = (scene, scan, sample, lights, photos, per_pixel, reference_error)
             scene, scan, sample, lights, photos, per_pixel, reference_error = scenes[label]
-            out = work / f"T-{label}-{basis}.npz"
+            out = work / f"T-{label}-{model}.npz"
             started_load = load()
+            options = ["--no-global-light"] if model == "sparse" else []
             seconds, peak, text = run(
-                ["reconstruct", str(scan), "--out", str(out), "--basis", basis, "--json"]
+                ["reconstruct", str(scan), "--out", str(out), "--json", *options]
             )
             pixels = json.loads(text.strip().splitlines()[-1])["pixels_per_basis"]
             _, _, text = run(["validate", str(out), str(scan), "--json"])
@@ -171,16 +205,24 @@ def main() -> None:
             (transport,) = load_transports(out)
             relit = np.stack([transport.relight(light).ravel()[sample] for light in lights])
             ours = relative_error(relit, photos)
+            flood = np.ones(args.grid * args.grid)
+            structured_error = relative_error(
+                np.stack([transport.relight(light).ravel() for light in structured]),
+                scene.render(structured.T).T,
+            )
+            flood_error = relative_error(transport.relight(flood).ravel(), scene.render(flood))
             lit = len(scene.lit_pixels())
             row = {
                 "interreflection": label,
-                "basis": basis,
+                "model": model,
                 "lit_pixels": lit,
                 "seconds": seconds,
                 "peak_gib": peak,
                 "load_average": max(started_load, load()),
                 "relight_error_pct": 100 * report["relative_error"],
                 "psnr_db": report["psnr_db"],
+                "structured_error_pct": 100 * structured_error,
+                "flood_error_pct": 100 * flood_error,
                 "sample_error_pct": 100 * ours,
                 "reference_seconds": per_pixel * lit,
                 "reference_sample_error_pct": 100 * reference_error,
@@ -189,14 +231,21 @@ def main() -> None:
             }
             rows.append(row)
             print(
-                f"{label:>10} {basis:>8} | {lit:>7} {seconds:>8.1f} {peak:>8.2f} "
+                f"{label:>10} {model:>7} | {lit:>7} {seconds:>8.1f} {peak:>8.2f} "
                 f"{row['load_average']:>5.2f} | {row['relight_error_pct']:>9.2f} "
+                f"{row['structured_error_pct']:>9.2f} {row['flood_error_pct']:>7.2f} "
                 f"{row['sample_error_pct']:>8.2f} | {row['reference_seconds']:>11.0f} "
                 f"{row['reference_sample_error_pct']:>8.2f} {row['speedup']:>7.1f}x",
                 flush=True,
             )
     rounded = [{k: round(v, 3) if isinstance(v, float) else v for k, v in r.items()} for r in rows]
-    size = {"camera": args.camera, "grid": args.grid, "patterns": args.patterns}
+    size = {
+        "camera": args.camera,
+        "grid": args.grid,
+        "patterns": args.patterns,
+        "scene": args.scene,
+        "noise": args.noise,
+    }
     print(json.dumps({"benchmark": "transport", **size, "rows": rounded}))
 
 

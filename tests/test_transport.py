@@ -238,7 +238,10 @@ def test_auto_basis_keeps_space_for_direct_light_and_db8_for_diffuse_light(patte
     truth = np.vstack([_blobs(10, 0.7, seed=10), _blobs(10, 10.0, seed=11)])
     measurements = (patterns.astype(np.float64) @ truth.T).astype(np.float32)
     flood = truth.sum(axis=1)
-    runs_settings = {b: TransportSettings(basis=b, block=10) for b in ("identity", "db8", "auto")}
+    runs_settings = {
+        b: TransportSettings(basis=b, block=10, global_light=False)
+        for b in ("identity", "db8", "auto")
+    }
     runs = {
         basis: reconstruct_transport(
             patterns, measurements, np.zeros(20), GRID, settings, flood=flood
