@@ -15,7 +15,7 @@ pairs is one more measurement row, 1ᵀ t = f, with noise σ/√k, so it is weig
 the noise level σ of the ±1 rows.
 
 A pixel (:func:`fit_global`) keeps its sparse result if that already fits its measurements
-and its flood-lit value to the noise. Otherwise the sparse result's residual gives a first g;
+and its flood-lit value to the noise (so direct-only pixels cost nothing more). Otherwise the sparse result's residual gives a first g;
 a second pursuit, on the measurements less that light, finds the direct support the slow
 light no longer disguises; support and tents are then fitted jointly by least squares, and the
 joint model is kept where it lowers the residual by more than its extra unknowns are expected
@@ -50,7 +50,9 @@ FLOOD_FLOOR = 1e-4
 RIDGE = 1e-10
 """added to the normal equations' diagonal, relative to its mean: keeps them solvable"""
 FIT_SIGMAS = 3.0
-"""a sparse result fits the flood-lit value when it misses by less than this many σ/√k"""
+"""a sparse result fits when its residual is within this many standard deviations of pure
+noise's (k σ², a χ² of k degrees of freedom) and it misses the flood-lit value by less than
+this many σ/√k"""
 
 
 @dataclass(frozen=True)
@@ -143,7 +145,9 @@ def fit_global(
     weights = xp.zeros((len(y), seen.shape[1]), dtype=xp.float32)
     predicted = _predicted_flood(first, basis, totals, xp)
     missed = xp.abs(predicted - flood)
-    fitted = (first.stopped == TOLERANCE) & (
+    residual = xp.sum(first.residual.astype(xp.float64) ** 2, axis=1)
+    at_noise = residual <= k * noise**2 * (1.0 + FIT_SIGMAS * np.sqrt(2.0 / k))
+    fitted = ((first.stopped == TOLERANCE) | at_noise) & (
         missed <= FIT_SIGMAS * noise / weight + FLOOD_FLOOR * xp.abs(flood)
     )
     todo = xp.flatnonzero(~fitted)
@@ -235,11 +239,11 @@ def _joint_fit(
         gram[:, :width, width:] = cross
         gram[:, width:, :width] = cross.transpose(0, 2, 1)
         gram[:, width:, width:] = shared
-        padded = xp.flatnonzero(~present.ravel())
-        diagonal = gram.reshape(len(cells), -1)[:, :: width + m + 1]
-        diagonal[:, :width].reshape(-1)[padded] = 1.0
-        scale = xp.maximum(xp.mean(diagonal, axis=1), 1e-300)
-        diagonal += RIDGE * scale[:, None]
+        pixel, slot = xp.nonzero(~present)
+        gram[pixel, slot, slot] = 1.0  # a padded slot: its value solves to 0
+        diagonal = xp.arange(width + m)
+        scale = xp.maximum(xp.mean(gram[:, diagonal, diagonal], axis=1), 1e-300)
+        gram[:, diagonal, diagonal] += RIDGE * scale[:, None]
         right = xp.concatenate([xp.einsum("bsk,bk->bs", columns, target), target @ seen], axis=1)
         solved = xp.linalg.solve(gram, right[:, :, None])[:, :, 0]
         values[part] = solved[:, :width]
