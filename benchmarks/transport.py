@@ -164,10 +164,15 @@ def main() -> None:
     parser.add_argument("--patterns", type=int, default=1000)
     parser.add_argument("--scene", choices=SCENES, default="card")
     parser.add_argument("--noise", type=float, default=0.0)
+    parser.add_argument(
+        "--interreflection", choices=("both", "on", "off"), default="both", help="scenes to run"
+    )
     args = parser.parse_args()
+    scenes_run = {"both": ("off", "on"), "on": ("on",), "off": ("off",)}[args.interreflection]
     cases = [
         (label, strength, model)
         for label, strength in (("off", 0.0), ("on", None))
+        if label in scenes_run
         for model in ("global", "sparse")
     ]
     rows = []
