@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from dualpix_sim.transport_scene import SCENES, make_scene
+from dualpix_sim.transport_scene import SCENES, TransportScene, make_scene
 
 
 @pytest.fixture(scope="module")
@@ -189,3 +189,144 @@ def test_table_scene_and_errors():
         make_scene("cube")
     with pytest.raises(ValueError, match="shape"):
         table.render(np.ones(5))
+
+
+# Global light: the corner (every diffuse bounce) and subsurface scattering, for any scene.
+
+CORNER = dict(camera_shape=(40, 40), projector_shape=(24, 24))
+SCATTERED = dict(subsurface=0.3, subsurface_sigma=1.5)
+
+
+@pytest.fixture(scope="module")
+def corner():
+    return make_scene("corner", **CORNER)
+
+
+def dense_transport(scene):
+    """All of T, column by column, through render alone (small scenes only)."""
+    n = scene.projector_shape[0] * scene.projector_shape[1]
+    return scene.render(np.eye(n))
+
+
+@pytest.mark.parametrize(
+    ("name", "options"),
+    [("corner", {}), ("corner", SCATTERED), ("card", SCATTERED)],
+)
+def test_render_dual_and_rows_are_one_matrix(name, options):
+    scene = make_scene(name, **CORNER, **options)
+    n = 24 * 24
+    rng = np.random.default_rng(7)
+    light, camera = rng.random((n, 3)), rng.random(40 * 40)
+    # the dot test: <T l, c> = <l, Tᵀ c>
+    np.testing.assert_allclose(camera @ scene.render(light), scene.dual(camera) @ light, rtol=1e-9)
+    dense = dense_transport(scene)
+    pixels = rng.choice(scene.lit_pixels(), 5, replace=False)
+    np.testing.assert_allclose(scene.rows(pixels), dense[pixels], rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(scene.dual(camera), dense.T @ camera, rtol=1e-6, atol=1e-12)
+    assert dense.min() >= 0
+    lit = (dense > 0).any(axis=1)
+    np.testing.assert_array_equal(np.flatnonzero(lit), scene.lit_pixels())
+
+
+def test_corner_interreflection_carries_a_fifth_to_two_fifths_of_the_light():
+    scene = make_scene("corner", camera_shape=(64, 64), projector_shape=(64, 64))
+    share = scene.global_share()
+    lit = np.isfinite(share)
+    assert np.array_equal(np.flatnonzero(lit), scene.lit_pixels())
+    share = share[lit]
+    # measured at 64/64, seeds 0-2: median 22.9 %, quartiles 14.5-33.9 %, 42 % of the lit
+    # pixels between 20 and 40 % (128/128: 22.7 %, 14.1-33.6 %, 43 %); docs/simulator.md
+    assert 0.18 < np.median(share) < 0.3
+    assert np.mean((share >= 0.2) & (share <= 0.4)) > 0.35
+    assert share.min() > 0.02 and share.max() < 0.8
+
+
+def test_every_bounce_adds_to_one_bounce_and_off_leaves_the_direct_light(corner):
+    p, m, q = corner.interreflection[0]
+    assert m.shape == (p.shape[1], q.shape[0]) and m.dtype == np.float32
+    once = TransportScene(
+        corner.camera, corner.projector, corner.surfaces, 1.0, 1.0, corner.reference, bounces=1
+    )
+    _, f, _ = once.interreflection[0]
+    # more bounces only add light, and the first of them is the single bounce
+    assert (m >= f).all() and m.sum() > 1.1 * f.sum()
+    assert np.nanmedian(corner.global_share()) > np.nanmedian(once.global_share())
+    off = make_scene("corner", **CORNER, interreflection=0)
+    assert off.interreflection is None and (off.direct[0] != corner.direct[0]).nnz == 0
+    assert np.nanmax(off.global_share()) == 0
+    with pytest.raises(ValueError, match="too strong"):
+        make_scene("corner", **CORNER, interreflection=3)
+
+
+def test_corner_is_deterministic_in_its_seed_and_has_colour(corner):
+    again = make_scene("corner", **CORNER, **SCATTERED)
+    twice = make_scene("corner", **CORNER, **SCATTERED)
+    other = make_scene("corner", **CORNER, **SCATTERED, seed=1)
+    np.testing.assert_array_equal(again.interreflection[0][1], twice.interreflection[0][1])
+    assert (again.subsurface != twice.subsurface).nnz == 0
+    np.testing.assert_array_equal(again.dual(), twice.dual())
+    assert not np.allclose(again.dual(), other.dual())
+    colour = make_scene("corner", **CORNER, colour=True)
+    assert colour.channels == 3 and len(colour.interreflection) == 3
+    assert not np.allclose(colour.dual(channel=0), colour.dual(channel=2))
+    # the posters are seen by the projector: its dual image has their structure
+    view = corner.projector_view()
+    assert set(np.unique(view.surface)) == {-1, 0, 1, 2}
+    assert np.corrcoef(corner.dual()[view.surface == 0], view.albedo[view.surface == 0])[0, 1] > 0.5
+
+
+def test_subsurface_moves_light_a_few_cells_on_its_own_surface():
+    plain = make_scene("card", **CORNER, interreflection=0)
+    scattered = make_scene("card", **CORNER, interreflection=0, **SCATTERED)
+    h, w = scattered.projector_shape
+    view = scattered.projector_view()
+    lit = view.surface >= 0
+    columns = np.asarray(scattered.subsurface.sum(axis=0)).ravel()
+    np.testing.assert_allclose(columns[lit], 1, rtol=1e-5)  # no light made or lost
+    pixel = np.argmax(plain.direct[0].getnnz(axis=1))
+    before, after = plain.rows([pixel])[0], scattered.rows([pixel])[0]
+    footprint = (before > 0).reshape(h, w)
+    reach = ndimage.binary_dilation(footprint, np.ones((3, 3)), iterations=3)  # 2.5 sigma
+    spread = (after > 0).reshape(h, w)
+    assert spread.sum() > footprint.sum() and not (spread & ~reach).any()
+    assert (view.surface[spread.ravel()] == view.surface[footprint.ravel()][0]).all()
+    # under flood the moved light mostly returns: the flood image barely changes
+    n = h * w
+    assert np.nanmedian(scattered.global_share()) == pytest.approx(0.3, abs=0.02)
+    flood, moved = plain.render(np.ones(n)), scattered.render(np.ones(n))
+    assert np.median(np.abs(moved - flood)[flood > 0] / flood[flood > 0]) < 0.05
+    for bad in ({"subsurface": 1.5}, {"subsurface": 0.2, "subsurface_sigma": 0}):
+        with pytest.raises(ValueError, match="subsurface"):
+            make_scene("card", **CORNER, **bad)
+
+
+def test_card_transport_is_unchanged():
+    """Figures from the code before the corner and subsurface were added (seed 0)."""
+    scene = make_scene(camera_shape=(48, 48), projector_shape=(32, 32), subsurface=0)
+    direct = scene.direct[0]
+    data = direct.data.astype(np.float64)
+    assert scene.subsurface is None and direct.nnz == 17358
+    np.testing.assert_allclose(data.sum(), 220.76978826840786, rtol=1e-6)
+    np.testing.assert_allclose((data * (direct.indices % 7)).sum(), 663.4821851695233, rtol=1e-6)
+    np.testing.assert_allclose(scene.render(np.ones(1024)).sum(), 262.3889438684223, rtol=1e-6)
+    np.testing.assert_allclose(scene.dual() @ np.arange(1024), 146678.0525312795, rtol=1e-6)
+    f = scene.interreflection[0][1].astype(np.float64)
+    np.testing.assert_allclose(f.sum(), 61.25354136462829, rtol=1e-6)
+
+
+def test_camera_url_opens_the_corner_with_subsurface(tmp_path):
+    h5py = pytest.importorskip("h5py")
+    from dualpix.acquisition.scan import ScanPlan, scan_transport
+    from dualpix.errors import DualpixError
+
+    url = "camera://sim?scene=corner&camera=12x10&subsurface=0.3&subsurface_sigma=1.5&seed=2"
+    out = tmp_path / "corner.h5"
+    scan_transport(ScanPlan((8, 8), 2, seed=1), url, "offscreen", out, progress=False)
+    with h5py.File(out) as handle:
+        dual = handle["ground_truth/dual"][()]
+    scene = make_scene("corner", camera_shape=(10, 12), projector_shape=(8, 8), seed=2, **SCATTERED)
+    np.testing.assert_allclose(dual.ravel(), scene.dual(), rtol=1e-6)
+    with pytest.raises(DualpixError, match="subsurface") as caught:
+        bad = "camera://sim?scene=corner&camera=12x10&subsurface=0.3&subsurface_sigma=9"
+        scan_transport(ScanPlan((8, 8), 2, seed=1), bad, "offscreen", tmp_path / "x.h5", False)
+    assert "\n" not in str(caught.value)

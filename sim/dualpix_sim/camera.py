@@ -86,14 +86,17 @@ class SimCamera:
 
 
 def open_sim_camera(query: str, screen) -> SimCamera:
-    """``camera://sim?scene=card&camera=128x128&blur=1&interreflection=0.1&colour=0&...``"""
+    """``camera://sim?scene=card&camera=128x128&blur=1&interreflection=0.1&colour=0&...``
+
+    also ``scene=corner`` and ``subsurface=SHARE&subsurface_sigma=CELLS`` (see make_scene)."""
     params = parse_query(query)
     name = params.pop("scene", "card")
     if name not in SCENES:
         raise SimUrlError(f"camera://sim scene={name!r} is unknown; use one of {', '.join(SCENES)}")
     camera = _size(params.pop("camera", "128x128"))
     options = {}
-    for key in ("blur", "interreflection"):
+    numbers = ("blur", "interreflection", "subsurface", "subsurface_sigma")
+    for key in numbers:
         if key in params:
             options[key] = parse_number(params.pop(key), key, float, "camera://sim")
     colour = params.pop("colour", "0")
@@ -101,7 +104,7 @@ def open_sim_camera(query: str, screen) -> SimCamera:
         raise SimUrlError(f"camera://sim colour={colour!r} must be 0 or 1")
     model, seed = take_model(params, "camera://sim", REALISTIC_CAMERA)
     display = take_display(params, "camera://sim", parse_number, seed)
-    own = ("scene", "camera", "blur", "interreflection", "colour", *DISPLAY_FIELDS)
+    own = ("scene", "camera", *numbers, "colour", *DISPLAY_FIELDS)
     reject_unknown(params, "camera://sim", own)
     try:
         scene = make_scene(

@@ -2,18 +2,22 @@
 
 T maps light per projector cell (pattern pixel) to camera pixel values, C = T L (paper Eq. 7):
 rows are camera pixels and columns pattern-grid cells, both row-major. It is the sum of a
-direct term, held as a sparse matrix, and a one-bounce diffuse interreflection term held in
-factored form P F Q, so nothing r x n is ever dense. See docs/simulator.md for the model.
+direct term, held as a sparse matrix, and a diffuse interreflection term held in factored form
+P M Q (M = F for one bounce, M = (I - F D)^-1 F for every bounce), so nothing r x n is ever
+dense; light scattered under the surfaces (subsurface) is a sparse cell-side blur S, T = (T_direct
++ P M Q) S. See docs/simulator.md for the model.
 """
 
 from dataclasses import dataclass
+from types import EllipsisType
 
 import numpy as np
 from scipy import sparse
+from threadpoolctl import threadpool_limits
 
 from dualpix_sim.planes import Pinhole, Rectangle
 
-SCENES = ("card", "table")
+SCENES = ("card", "table", "corner")
 SUBSAMPLES = 4
 """sub-samples per side of a camera pixel"""
 TRUNCATION = 2.5
@@ -23,6 +27,18 @@ PATCH = 0.1
 TEXT = ("DUAL PHOTO", "SEN DARABI", "2009")
 INTERREFLECTION = 1.5
 """default strength: 1.5 x the single bounce, about 8 % of the card's direct light (1: 5 %)"""
+STRENGTHS = {"card": INTERREFLECTION, "table": INTERREFLECTION, "corner": 1.0}
+"""each scene's default strength: the corner's bounces are physical (1), the card's exaggerated"""
+CORNER = (1.6, 1.2, 1.6)
+"""the corner's width (x), height (y) and depth (z): walls 1.6 x 1.2 and a 1.6 x 1.6 floor"""
+CORNER_TEXEL = 0.005
+"""side of a wall texel, in scene units"""
+POSTER_TEXELS = 128
+"""a poster's side in texels (0.64 in scene units)"""
+SUBSURFACE_SIGMA = 2.0
+"""default reach of subsurface scattering: a Gaussian's standard deviation, in cells"""
+SUBSURFACE_REACH = 4.0
+"""the longest subsurface sigma accepted, in cells: a short-range blur stays sparse"""
 
 
 @dataclass(frozen=True)
@@ -56,7 +72,11 @@ class TransportScene:
         blur: float,
         interreflection: float | None,
         reference: float,
+        bounces: int | None = 1,
+        subsurface: tuple[float, float] | None = None,
     ):
+        """``bounces``: 1 for one diffuse bounce, None for every bounce; ``subsurface``: (share,
+        sigma in cells) of the light that leaves a surface away from where it entered."""
         self.camera = camera
         self.projector = projector
         self.surfaces = surfaces
@@ -72,13 +92,20 @@ class TransportScene:
         self.interreflection = None
         if bounce:
             factors = self._form_factors(interreflection)
+            transfers = [factors] * self.channels
+            if bounces is None:
+                transfers = [self._all_bounces(factors, albedo) for albedo in self._patch_albedo()]
             self.interreflection = [
-                (p, factors, q) for p, q in zip(spread, self._gather(), strict=True)
+                (p, m, q) for p, m, q in zip(spread, transfers, self._gather(), strict=True)
             ]
+        self.subsurface_share = subsurface[0] if subsurface else 0.0
+        self.subsurface = self._scattering(*subsurface) if self.subsurface_share else None
 
     def render(self, cells: np.ndarray, channel: int = 0) -> np.ndarray:
         """Camera values T l for light ``cells`` per projector cell, (n,) or (n, B)."""
         cells = self._check(cells, self.direct[channel].shape[1], "cells")
+        if self.subsurface is not None:
+            cells = self.subsurface @ cells
         out = self.direct[channel] @ cells
         if self.interreflection is not None:
             p, f, q = self.interreflection[channel]
@@ -94,6 +121,8 @@ class TransportScene:
         if self.interreflection is not None:
             p, f, q = self.interreflection[channel]
             out += q.T @ (f.T @ (p.T @ light))
+        if self.subsurface is not None:
+            out = self.subsurface.T @ out
         return out
 
     def rows(self, pixels: np.ndarray, channel: int = 0) -> np.ndarray:
@@ -103,10 +132,22 @@ class TransportScene:
         if self.interreflection is not None:
             p, f, q = self.interreflection[channel]
             out += (q.T @ (p[pixels] @ f).T).T
+        if self.subsurface is not None:
+            out = (self.subsurface.T @ out.T).T
         return out
 
+    def global_share(self, channel: int = 0) -> np.ndarray:
+        """Per camera pixel, the share of its flood light (T 1) that is global: everything but
+        the unscattered direct part (1 - share) T_direct 1; NaN where T 1 is 0."""
+        flood = np.ones(self.direct[channel].shape[1])
+        total = self.render(flood, channel)
+        direct = (1 - self.subsurface_share) * (self.direct[channel] @ flood)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(total > 0, 1 - direct / total, np.nan)
+
     def lit_pixels(self, channel: int = 0) -> np.ndarray:
-        """Camera pixels whose row of T has a nonzero (every term is nonnegative)."""
+        """Camera pixels whose row of T has a nonzero (every term is nonnegative; subsurface
+        scattering keeps a surface's light on that surface, so it lights no new pixel)."""
         lit = self.direct[channel].getnnz(axis=1) > 0
         if self.interreflection is not None:
             p, f, q = self.interreflection[channel]
@@ -156,7 +197,7 @@ class TransportScene:
                 spread_parts.append((pixel, *self._nodes(label, st), albedo))
             xy = self.projector.project(points)[0]
             near = np.all((xy >= -radius) & (xy <= np.array([w, h]) + radius), axis=1)
-            cells, weights = self._splat(xy[near], label[near], radius)
+            cells, weights = self._splat(xy[near], label[near], radius, self.blur)
             weights *= irradiance[near, None]
             keep = weights > 0
             indptr = np.zeros(r + 1, dtype=np.int64)
@@ -173,11 +214,12 @@ class TransportScene:
         return direct, self._spread(spread_parts, r)
 
     def _splat(
-        self, xy: np.ndarray, label: np.ndarray, radius: float
+        self, xy: np.ndarray, label: np.ndarray, radius: float, sigma: float
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Cells and weights (N, window) of the defocus kernels at projector positions ``xy``.
+        """Cells and weights (N, window) of Gaussian kernels at projector positions ``xy``.
 
-        A kernel is a Gaussian truncated at ``radius`` (at least 1 cell, so the cell under the
+        A kernel (the defocus, or subsurface scattering) is a Gaussian of ``sigma`` cells
+        truncated at ``radius`` (at least 1 cell, so the cell under the
         point is always in), normalised over all cells before those whose centre ray meets
         another surface first are dropped (shadows, edges): a point gets its flood irradiance
         away from edges and less near them. ``xy`` must lie within ``radius`` of the grid.
@@ -192,7 +234,7 @@ class TransportScene:
         v = base[:, 1:] + offsets
         du2 = ((u + 0.5 - xy[:, :1]) ** 2).astype(np.float32)
         dv2 = ((v + 0.5 - xy[:, 1:]) ** 2).astype(np.float32)
-        spread = 2 * max(self.blur, 1e-6) ** 2
+        spread = 2 * max(sigma, 1e-6) ** 2
         gu = np.exp(-(du2 - du2.min(axis=1, keepdims=True)) / spread)
         gv = np.exp(-(dv2 - dv2.min(axis=1, keepdims=True)) / spread)
         weights = gv[:, :, None] * gu[:, None, :]
@@ -292,9 +334,7 @@ class TransportScene:
         for index, (surface, (rows, cols, _)) in enumerate(
             zip(self.surfaces, self._patch_grids(), strict=True)
         ):
-            v, u = np.mgrid[0:rows, 0:cols]
-            st = np.column_stack([(u.ravel() + 0.5) / cols, (v.ravel() + 0.5) / rows])
-            centres.append(surface.point(st))
+            centres.append(surface.point(_pixel_centres((rows, cols)) / [cols, rows]))
             normals.append(np.broadcast_to(surface.normal, (rows * cols, 3)))
             areas.append(np.full(rows * cols, surface.area / (rows * cols)))
             owner.append(np.full(rows * cols, index))
@@ -309,6 +349,48 @@ class TransportScene:
         factors = strength * receive * emit * areas / (np.pi * distance2 + areas)
         return np.where(other, factors, 0.0).astype(np.float32)
 
+    def _patch_albedo(self) -> list[np.ndarray]:
+        """Each patch's mean albedo (a,) per channel, from SUBSAMPLES² points: the share of the
+        irradiance a patch gets that it sends on to the next bounce."""
+        means = []
+        for surface, (rows, cols, _) in zip(self.surfaces, self._patch_grids(), strict=True):
+            points = [_pixel_centres((rows, cols), dx, dy) / [cols, rows] for dy, dx in _offsets()]
+            means.append(sum(surface.albedo_at(st) for st in points) / len(points))
+        return list(np.vstack(means).T)
+
+    @staticmethod
+    def _all_bounces(factors: np.ndarray, albedo: np.ndarray) -> np.ndarray:
+        """M = (I - F D)⁻¹ F (a x a): patch irradiance after every bounce per unit exitance.
+
+        F D (D = diag of patch albedo) is one bounce from irradiance to irradiance; the sum of
+        its powers converges when its spectral radius is below 1, as it is for albedos below 1
+        and form factors that sum to at most 1. One BLAS thread keeps the bits the same on any
+        machine.
+        """
+        one = factors.astype(np.float64)
+        loop = one * albedo
+        with threadpool_limits(1, user_api="blas"):
+            if not _dies_out(loop):
+                raise ValueError("interreflection is too strong: the bounces would never die out")
+            return np.linalg.solve(np.eye(len(one)) - loop, one).astype(np.float32)
+
+    def _scattering(self, share: float, sigma: float) -> sparse.csr_matrix:
+        """S = (1 - share) I + share K (n x n, sparse): the light entering at a cell leaves
+        through the cells around it, K a Gaussian of ``sigma`` cells kept to the cells of the same
+        surface. Each of K's columns sums to 1, so the light is moved, never made or lost."""
+        h, w = self.projector_shape
+        n = h * w
+        lit = np.flatnonzero(self._cell_surface >= 0)
+        radius = max(TRUNCATION * sigma, 1.0)
+        centres = _pixel_centres((h, w))[lit]
+        cells, weights = self._splat(centres, self._cell_surface[lit], radius, sigma)
+        weights /= weights.sum(axis=1, keepdims=True)
+        keep = weights > 0
+        entering = np.repeat(lit, keep.sum(axis=1))
+        spread = sparse.csr_matrix((share * weights[keep], (cells[keep], entering)), shape=(n, n))
+        kept = sparse.identity(n, format="csr") * (1 - share)
+        return (spread + kept).tocsr().astype(np.float32)
+
     @staticmethod
     def _check(values: np.ndarray, length: int, name: str) -> np.ndarray:
         values = np.asarray(values, dtype=np.float64)
@@ -322,18 +404,23 @@ def make_scene(
     camera_shape: tuple[int, int] = (128, 128),
     projector_shape: tuple[int, int] = (128, 128),
     blur: float = 1.0,
-    interreflection: float | None = INTERREFLECTION,
+    interreflection: float | EllipsisType | None = ...,
     colour: bool = False,
     seed: int = 0,
+    subsurface: float = 0.0,
+    subsurface_sigma: float = SUBSURFACE_SIGMA,
 ) -> TransportScene:
     """A scene by name, its transport built; deterministic in every argument.
 
     ``card``: a card printed with text stands leaning on a textured table, facing the projector
     while the camera sees it at about 82° from its normal, as in the paper's Fig. 3; the lit
-    table bounces light onto it and back (Fig. 6). ``table``: the same rig without the card
-    (direct light only). ``blur`` is the defocus standard deviation in cells;
-    ``interreflection`` scales the single-bounce form factors (0 or None: off); ``seed``
-    jitters the card's lean, the camera's bearing and the table texture.
+    table bounces light onto it and back once (Fig. 6). ``table``: the same rig without the
+    card (direct light only). ``corner``: two walls and a floor meeting in a concave corner,
+    with posters on the walls, where every bounce between them is kept (20-40 % of the light).
+    ``blur`` is the defocus standard deviation in cells; ``interreflection`` scales the form
+    factors (0 or None: off; left out: the scene's STRENGTHS); ``subsurface`` is the share of
+    the light that leaves a surface a Gaussian of ``subsurface_sigma`` cells away from where it
+    entered (0: none); ``seed`` jitters the views and the textures.
     """
     if name not in SCENES:
         raise ValueError(f"scene {name!r} is unknown; use one of {', '.join(SCENES)}")
@@ -342,9 +429,38 @@ def make_scene(
             raise ValueError(f"{label} must be two sizes of at least 4, not {shape!r}")
     camera_shape = (int(camera_shape[0]), int(camera_shape[1]))
     projector_shape = (int(projector_shape[0]), int(projector_shape[1]))
+    if interreflection is ...:
+        interreflection = STRENGTHS[name]
     if not blur >= 0 or not (interreflection is None or interreflection >= 0):
         raise ValueError("blur and interreflection must be >= 0")
+    if not 0 <= subsurface <= 1 or not 0 < subsurface_sigma <= SUBSURFACE_REACH:
+        raise ValueError(
+            f"subsurface must be a share in [0, 1] and subsurface_sigma in (0, "
+            f"{SUBSURFACE_REACH:g}] cells, not {subsurface!r} and {subsurface_sigma!r}"
+        )
     rng = np.random.default_rng(seed)
+    rig = _corner_rig if name == "corner" else _card_rig
+    camera, projector, surfaces, distance = rig(name, rng, colour, camera_shape, projector_shape)
+    return TransportScene(
+        camera,
+        projector,
+        surfaces,
+        blur,
+        interreflection,
+        distance,
+        bounces=None if name == "corner" else 1,
+        subsurface=(float(subsurface), float(subsurface_sigma)) if subsurface else None,
+    )
+
+
+def _card_rig(
+    name: str,
+    rng: np.random.Generator,
+    colour: bool,
+    camera_shape: tuple[int, int],
+    projector_shape: tuple[int, int],
+) -> tuple[Pinhole, Pinhole, tuple[Rectangle, ...], float]:
+    """The card (or the bare table) rig: views, surfaces and the reference distance."""
     lean, bearing, rise = np.radians(np.array([15, 82, 9]) + rng.uniform(-1.5, 1.5, 3))
     card = _card(lean, colour)
     table = _table(rng, colour)
@@ -365,7 +481,96 @@ def make_scene(
         camera_shape,
     )
     surfaces = (table, card) if name == "card" else (table,)
-    return TransportScene(camera, projector, surfaces, blur, interreflection, distance)
+    return camera, projector, surfaces, distance
+
+
+def _corner_rig(
+    name: str,
+    rng: np.random.Generator,
+    colour: bool,
+    camera_shape: tuple[int, int],
+    projector_shape: tuple[int, int],
+) -> tuple[Pinhole, Pinhole, tuple[Rectangle, ...], float]:
+    """Two walls and a floor meeting at the origin, seen into the corner by both views.
+
+    The projector looks in along the corner's diagonal, 3.2 from the middle of the box the
+    surfaces span; the camera stands beside it, 25° further round and 10° lower (each jittered
+    by up to ±1.5° by the seed), so both see every surface from the front.
+    """
+    width, height, depth = CORNER
+    surfaces = _corner_surfaces(rng, colour)
+    box = np.array(
+        [[x, y, z] for x in (0, width) for y in (0, height) for z in (0, depth)], dtype=float
+    )[:-1]
+    middle = box.mean(axis=0)
+    distance = 3.2
+    projector = Pinhole.framing(middle + distance * _bearing(45, 30), box, projector_shape)
+    turn, rise = np.array([70, 20]) + rng.uniform(-1.5, 1.5, 2)
+    camera = Pinhole.framing(middle + 3.4 * _bearing(turn, rise), box, camera_shape)
+    return camera, projector, surfaces, distance
+
+
+def _bearing(turn: float, rise: float) -> np.ndarray:
+    """A unit vector ``turn`` degrees round from +z towards +x and ``rise`` degrees up."""
+    turn, rise = np.radians([turn, rise])
+    return np.array([np.sin(turn) * np.cos(rise), np.sin(rise), np.cos(turn) * np.cos(rise)])
+
+
+def _corner_surfaces(rng: np.random.Generator, colour: bool) -> tuple[Rectangle, ...]:
+    """The back wall (z = 0) with PyWavelets' ``camera`` as a poster, the side wall (x = 0)
+    with its ``aero``, and a floor (y = 0) textured with a window of its ``ascent``."""
+    import pywt.data
+
+    width, height, depth = CORNER
+    tint = np.array([0.9, 0.87, 0.8]) if colour else np.array([0.85])
+    texels = round(height / CORNER_TEXEL), round(width / CORNER_TEXEL)
+    back = _poster(pywt.data.camera(), texels, (40, 170), tint, [0.9, 0.9, 1.0], colour)
+    texels = round(height / CORNER_TEXEL), round(depth / CORNER_TEXEL)
+    side = _poster(pywt.data.aero(), texels, (50, 40), tint, [1.0, 0.9, 0.7], colour)
+    image = np.asarray(pywt.data.ascent(), dtype=np.float64) / 255.0
+    v, u = rng.integers(0, 513 - 400, 2)
+    grey = 0.35 + 0.6 * image[v : v + 400, u : u + 400, None]
+    floor = (grey * np.array([1.0, 0.8, 0.6] if colour else [1.0])).astype(np.float32)
+    return (
+        Rectangle(
+            "back wall",
+            np.array([0, height, 0.0]),
+            np.array([width, 0, 0.0]),
+            np.array([0, -height, 0.0]),
+            back,
+        ),
+        Rectangle(
+            "side wall",
+            np.array([0, height, depth]),
+            np.array([0, 0, -depth]),
+            np.array([0, -height, 0.0]),
+            side,
+        ),
+        Rectangle("floor", np.zeros(3), np.array([width, 0, 0.0]), np.array([0, 0, depth]), floor),
+    )
+
+
+def _poster(
+    image: np.ndarray,
+    texels: tuple[int, int],
+    at: tuple[int, int],
+    plaster: np.ndarray,
+    tint: list[float],
+    colour: bool,
+) -> np.ndarray:
+    """A plaster wall texture (rows, cols, channels) with ``image`` printed on it as a
+    POSTER_TEXELS-square poster whose top-left texel is ``at``."""
+    rows, cols = texels
+    wall = np.broadcast_to(plaster, (rows, cols, len(plaster))).copy()
+    step = image.shape[0] // POSTER_TEXELS
+    small = image[: step * POSTER_TEXELS, : step * POSTER_TEXELS].astype(np.float64) / 255.0
+    small = small.reshape(POSTER_TEXELS, step, POSTER_TEXELS, step).mean(axis=(1, 3))
+    grey = 0.1 + 0.8 * small[:, :, None]
+    top, left = at
+    wall[top : top + POSTER_TEXELS, left : left + POSTER_TEXELS] = grey * (
+        np.array(tint) if colour else 1.0
+    )
+    return wall.astype(np.float32)
 
 
 def _card(lean: float, colour: bool) -> Rectangle:
@@ -397,6 +602,23 @@ def _table(rng: np.random.Generator, colour: bool) -> Rectangle:
     albedo = (grey * np.array([1.0, 0.8, 0.6] if colour else [1.0])).astype(np.float32)
     origin = np.array([-1.2, 0, -0.6])
     return Rectangle("table", origin, np.array([2.4, 0, 0]), np.array([0, 0, 2.0]), albedo)
+
+
+def _dies_out(loop: np.ndarray, steps: int = 1000) -> bool:
+    """Whether the nonnegative ``loop``'s spectral radius is below 1, so its powers sum.
+
+    For any positive x, min (A x / x) <= radius <= max (A x / x) (Collatz-Wielandt); power
+    iteration tightens both bounds until one of them decides.
+    """
+    x = np.ones(len(loop))
+    for _ in range(steps):
+        y = loop @ x
+        if (y < x).all():
+            return True
+        if (y >= x).all():
+            return False
+        x = np.maximum(y / y.max(), 1e-12)
+    return False
 
 
 def _offsets() -> list[tuple[float, float]]:
