@@ -245,7 +245,7 @@ def test_every_bounce_adds_to_one_bounce_and_off_leaves_the_direct_light(corner)
     p, m, q = corner.interreflection[0]
     assert m.shape == (p.shape[1], q.shape[0]) and m.dtype == np.float32
     once = TransportScene(
-        corner.camera, corner.projector, corner.surfaces, 1.0, 1.0, corner.reference, bounces=1
+        corner.camera, corner.projector, corner.surfaces, 1.0, 1.0, corner.reference
     )
     _, f, _ = once.interreflection[0]
     # more bounces only add light, and the first of them is the single bounce

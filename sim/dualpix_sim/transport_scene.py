@@ -41,6 +41,12 @@ SUBSURFACE_REACH = 4.0
 """the longest subsurface sigma accepted, in cells: a short-range blur stays sparse"""
 
 
+Shapes = tuple[tuple[int, int], tuple[int, int]]
+"""the camera's and the projector's (rows, cols)"""
+Rig = tuple[Pinhole, Pinhole, tuple[Rectangle, ...], float]
+"""a scene's camera, projector, surfaces and reference distance d₀"""
+
+
 @dataclass(frozen=True)
 class ProjectorView:
     """Ground truth per pattern-grid cell: what the projector lights, for checking dual images.
@@ -72,11 +78,11 @@ class TransportScene:
         blur: float,
         interreflection: float | None,
         reference: float,
-        bounces: int | None = 1,
+        every_bounce: bool = False,
         subsurface: tuple[float, float] | None = None,
     ):
-        """``bounces``: 1 for one diffuse bounce, None for every bounce; ``subsurface``: (share,
-        sigma in cells) of the light that leaves a surface away from where it entered."""
+        """``every_bounce``: keep all diffuse bounces, not only the first; ``subsurface``:
+        (share, sigma in cells) of the light that leaves a surface away from where it entered."""
         self.camera = camera
         self.projector = projector
         self.surfaces = surfaces
@@ -93,7 +99,7 @@ class TransportScene:
         if bounce:
             factors = self._form_factors(interreflection)
             transfers = [factors] * self.channels
-            if bounces is None:
+            if every_bounce:
                 transfers = [self._all_bounces(factors, albedo) for albedo in self._patch_albedo()]
             self.interreflection = [
                 (p, m, q) for p, m, q in zip(spread, transfers, self._gather(), strict=True)
@@ -219,10 +225,10 @@ class TransportScene:
         """Cells and weights (N, window) of Gaussian kernels at projector positions ``xy``.
 
         A kernel (the defocus, or subsurface scattering) is a Gaussian of ``sigma`` cells
-        truncated at ``radius`` (at least 1 cell, so the cell under the
-        point is always in), normalised over all cells before those whose centre ray meets
-        another surface first are dropped (shadows, edges): a point gets its flood irradiance
-        away from edges and less near them. ``xy`` must lie within ``radius`` of the grid.
+        truncated at ``radius`` (at least 1 cell, so the cell under the point is always in),
+        normalised over all cells before those whose centre ray meets another surface first are
+        dropped (shadows, edges): a point gets its flood irradiance away from edges and less
+        near them. ``xy`` must lie within ``radius`` of the grid.
         Window order is row-major, so a kernel's cell indices rise.
         """
         h, w = self.projector_shape
@@ -439,8 +445,11 @@ def make_scene(
             f"{SUBSURFACE_REACH:g}] cells, not {subsurface!r} and {subsurface_sigma!r}"
         )
     rng = np.random.default_rng(seed)
-    rig = _corner_rig if name == "corner" else _card_rig
-    camera, projector, surfaces, distance = rig(name, rng, colour, camera_shape, projector_shape)
+    shapes = (camera_shape, projector_shape)
+    if name == "corner":
+        camera, projector, surfaces, distance = _corner_rig(rng, colour, shapes)
+    else:
+        camera, projector, surfaces, distance = _card_rig(rng, colour, shapes, name == "card")
     return TransportScene(
         camera,
         projector,
@@ -448,19 +457,14 @@ def make_scene(
         blur,
         interreflection,
         distance,
-        bounces=None if name == "corner" else 1,
+        every_bounce=name == "corner",
         subsurface=(float(subsurface), float(subsurface_sigma)) if subsurface else None,
     )
 
 
-def _card_rig(
-    name: str,
-    rng: np.random.Generator,
-    colour: bool,
-    camera_shape: tuple[int, int],
-    projector_shape: tuple[int, int],
-) -> tuple[Pinhole, Pinhole, tuple[Rectangle, ...], float]:
-    """The card (or the bare table) rig: views, surfaces and the reference distance."""
+def _card_rig(rng: np.random.Generator, colour: bool, shapes: Shapes, with_card: bool) -> Rig:
+    """The card (or, without it, the bare table) rig."""
+    camera_shape, projector_shape = shapes
     lean, bearing, rise = np.radians(np.array([15, 82, 9]) + rng.uniform(-1.5, 1.5, 3))
     card = _card(lean, colour)
     table = _table(rng, colour)
@@ -480,23 +484,18 @@ def _card_rig(
         np.vstack([corners, [[-0.45, 0, 0.8], [0.45, 0, 0.8]]]),
         camera_shape,
     )
-    surfaces = (table, card) if name == "card" else (table,)
+    surfaces = (table, card) if with_card else (table,)
     return camera, projector, surfaces, distance
 
 
-def _corner_rig(
-    name: str,
-    rng: np.random.Generator,
-    colour: bool,
-    camera_shape: tuple[int, int],
-    projector_shape: tuple[int, int],
-) -> tuple[Pinhole, Pinhole, tuple[Rectangle, ...], float]:
+def _corner_rig(rng: np.random.Generator, colour: bool, shapes: Shapes) -> Rig:
     """Two walls and a floor meeting at the origin, seen into the corner by both views.
 
     The projector looks in along the corner's diagonal, 3.2 from the middle of the box the
     surfaces span; the camera stands beside it, 25° further round and 10° lower (each jittered
     by up to ±1.5° by the seed), so both see every surface from the front.
     """
+    camera_shape, projector_shape = shapes
     width, height, depth = CORNER
     surfaces = _corner_surfaces(rng, colour)
     box = np.array(
