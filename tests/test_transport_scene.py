@@ -1,6 +1,7 @@
 """The simulated transport scene: T is linear, consistent both ways, sparse, and shows the text
 to the projector (the dual image) but not to the camera, as in the paper's Fig. 3."""
 
+import dataclasses
 import time
 
 import numpy as np
@@ -330,3 +331,17 @@ def test_camera_url_opens_the_corner_with_subsurface(tmp_path):
         bad = "camera://sim?scene=corner&camera=12x10&subsurface=0.3&subsurface_sigma=9"
         scan_transport(ScanPlan((8, 8), 2, seed=1), bad, "offscreen", tmp_path / "x.h5", False)
     assert "\n" not in str(caught.value)
+
+
+def test_every_bounce_solves_the_bounce_equation(corner):
+    """With one albedo everywhere D = ρ I, so M must satisfy M = F + ρ F M exactly."""
+    grey = tuple(
+        dataclasses.replace(surface, albedo=np.full((2, 2, 1), 0.6, np.float32))
+        for surface in corner.surfaces
+    )
+    views = (corner.camera, corner.projector, grey, 1.0, 1.0, corner.reference)
+    f = TransportScene(*views).interreflection[0][1].astype(np.float64)
+    m = TransportScene(*views, every_bounce=True).interreflection[0][1].astype(np.float64)
+    np.testing.assert_allclose(m, f + 0.6 * f @ m, rtol=1e-4, atol=1e-7 * m.max())
+    # the series' terms: two bounces and more are what one bounce misses
+    np.testing.assert_allclose(m - f, 0.6 * f @ f + 0.36 * f @ f @ m, rtol=1e-3, atol=1e-7)
