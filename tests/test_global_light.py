@@ -15,7 +15,12 @@ import scipy.sparse
 from dualpix.errors import DualpixError
 from dualpix.patterns import bernoulli_signs
 from dualpix.reconstruction.noise import differential_noise
-from dualpix.reconstruction.transport.global_light import node_count, tents
+from dualpix.reconstruction.transport.global_light import (
+    global_model,
+    node_count,
+    shared_weights,
+    tents,
+)
 from dualpix.reconstruction.transport.light_transport import LightTransport, load_transport
 from dualpix.reconstruction.transport.reconstruct import TransportSettings, reconstruct_transport
 
@@ -152,7 +157,7 @@ def test_with_camera_noise_global_light_stays_within_target(signs):
     y, noise, flood = _scan(signs, truth, 0.01)
     result = reconstruct_transport(signs, y, noise, GRID, flood=flood)
     random, structured = _relight_errors(_dense(result), truth)
-    assert random < 0.01 and structured < 0.03  # measured 0.45 %, 1.4 %
+    assert random < 0.006 and structured < 0.02  # measured 0.27 %, 0.99 %
 
 
 def test_direct_only_rows_keep_their_sparse_result_exactly(signs):
@@ -241,3 +246,18 @@ def test_a_damaged_global_part_is_a_one_line_error(tmp_path, changes, message):
         load_transport(bad)
     assert "\n" not in str(caught.value)
     assert zipfile.is_zipfile(bad)
+
+
+def test_shared_weights_keep_what_many_pixels_see_and_drop_each_pixels_noise(signs):
+    """Rank-3 weights plus noise of their own estimate's covariance σ² (SᵀS)⁻¹: sharing brings
+    them several times closer to the truth; with no noise they are left exactly as they are."""
+    seen = global_model(signs, GRID, None).seen
+    rng = np.random.default_rng(3)
+    truth = rng.random((500, 3)) @ rng.random((3, seen.shape[1]))
+    covariance = np.linalg.inv(seen.T @ seen)
+    sigma = np.full(500, 0.05)
+    noisy = truth + rng.multivariate_normal(np.zeros(seen.shape[1]), covariance, 500) * 0.05
+    shared = shared_weights(noisy.astype(np.float32), sigma, seen)
+    assert np.linalg.norm(shared - truth) < 0.3 * np.linalg.norm(noisy - truth)
+    same = shared_weights(truth.astype(np.float32), np.zeros(500), seen)
+    np.testing.assert_array_equal(same, truth.astype(np.float32))

@@ -15,12 +15,13 @@ pairs is one more measurement row, 1ᵀ t = f, with noise σ/√k, so it is weig
 the noise level σ of the ±1 rows.
 
 A pixel (:func:`fit_global`) keeps its sparse result if that already fits its measurements
-and its flood-lit value to the noise (so direct-only pixels cost nothing more). Otherwise the sparse result's residual gives a first g;
-a second pursuit, on the measurements less that light, finds the direct support the slow
-light no longer disguises; support and tents are then fitted jointly by least squares, and the
-joint model is kept where it lowers the residual by more than its extra unknowns are expected
-to (Akaike's criterion with the scan's own noise level), so that direct-only pixels keep their
-sparse rows exactly.
+and its flood-lit value to the noise (so direct-only pixels cost nothing more). Otherwise the
+sparse result's residual gives a first g; a second pursuit, on the measurements less that
+light, finds the direct support the slow light no longer disguises; support and tents are
+then fitted jointly by least squares, and the joint model is kept where it lowers the residual
+by more than its extra unknowns are expected to (Akaike's criterion with the scan's own noise
+level). Last, the weights of all pixels are shared out (:func:`shared_weights`): global light
+is low rank across pixels, so what many pixels see is kept and each pixel's own noise dropped.
 """
 
 from collections.abc import Callable
@@ -49,6 +50,10 @@ FLOOD_FLOOR = 1e-4
 """a flood-lit value predicted within this share counts as fitted, whatever the noise"""
 RIDGE = 1e-10
 """added to the normal equations' diagonal, relative to its mean: keeps them solvable"""
+SIGMA_FLOOR = 1e-6
+"""noise levels below this share of the largest are taken as this (whitening divides by σ)"""
+SHARED_MARGIN = 1.1
+"""singular values kept must exceed the noise's bound √r + √m by this factor"""
 FIT_SIGMAS = 3.0
 """a sparse result fits when its residual is within this many standard deviations of pure
 noise's (k σ², a χ² of k degrees of freedom) and it misses the flood-lit value by less than
@@ -252,3 +257,32 @@ def _joint_fit(
         residual -= solved[:, width:] @ seen.T
         rss[part] = xp.sum(residual**2, axis=1)
     return values, tent_weights, rss
+
+
+def shared_weights(weights: np.ndarray, noise: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """The tent weights G (r, m) with their noise shared out across camera pixels.
+
+    Global light is mostly low rank across pixels (a wall lights every pixel of the scene, in
+    proportions that vary slowly), while each pixel's own estimate carries noise σᵢ² (SᵀS)⁻¹
+    (S = ``seen``). Whitened by that, the noise is about i.i.d. N(0, 1), whose singular values
+    stay below √r + √m; components above that bound are light seen by many pixels and kept,
+    the rest dropped (a hard threshold on the singular values). Pixels without a global part,
+    and scans without noise, are left as they are.
+    """
+    rows = np.flatnonzero(np.any(weights != 0, axis=1))
+    sigma = np.asarray(noise, dtype=np.float64)[rows]
+    if len(rows) < 2 or not np.any(sigma > 0):
+        return weights
+    sigma = np.maximum(sigma, SIGMA_FLOOR * sigma.max())
+    values, vectors = np.linalg.eigh(seen.T @ seen)
+    values = np.maximum(values, RIDGE * values.max())
+    root = (vectors * np.sqrt(values)) @ vectors.T
+    inverse_root = (vectors / np.sqrt(values)) @ vectors.T
+    whitened = (weights[rows].astype(np.float64) / sigma[:, None]) @ root
+    left, singular, right = np.linalg.svd(whitened, full_matrices=False)
+    bound = SHARED_MARGIN * (np.sqrt(len(rows)) + np.sqrt(weights.shape[1]))
+    kept = singular > bound
+    low_rank = (left[:, kept] * singular[kept]) @ right[kept]
+    out = weights.copy()
+    out[rows] = ((low_rank @ inverse_root) * sigma[:, None]).astype(weights.dtype)
+    return out

@@ -19,13 +19,18 @@ import numpy as np
 import scipy.sparse
 
 from dualpix.errors import DualpixError
-from dualpix.reconstruction.backend import ARRAY_DEVICES, Products, fixed_products
+from dualpix.reconstruction.backend import (
+    ARRAY_DEVICES,
+    Products,
+    fixed_products,
+    one_blas_thread,
+)
 from dualpix.reconstruction.noise import differential_noise
 from dualpix.reconstruction.operators import ANALYSIS_CHUNK, Basis, make_basis
 from dualpix.reconstruction.solvers.batched import STOP_REASONS, Rule
 from dualpix.reconstruction.transport.block_solver import RESIDUAL_FLOOR
 from dualpix.reconstruction.transport.blocks import BlockProblem, Runner
-from dualpix.reconstruction.transport.global_light import global_model
+from dualpix.reconstruction.transport.global_light import global_model, shared_weights
 from dualpix.reconstruction.transport.runners import open_runner
 
 SOLVERS = ("romp", "omp")
@@ -191,7 +196,9 @@ def _reconstruct(
                 )
             result = _solve_channel(run, signs.shape, channel, settings.block, progress)
             if result.global_weights is not None:
-                result = replace(result, global_functions=model.functions)
+                with one_blas_thread():  # the same bits at any core count
+                    weights = shared_weights(result.global_weights, channel.noise, model.seen)
+                result = replace(result, global_functions=model.functions, global_weights=weights)
             yield result
 
 
