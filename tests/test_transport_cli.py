@@ -226,3 +226,26 @@ def test_auto_basis_on_a_colour_scan_gives_one_mixed_file_per_channel(tmp_path, 
     assert np.load(tmp_path / "dual.npy").shape == (16, 16, 3)
     assert main(["validate", str(transport), str(scan), "--json"]) == 0
     assert _json(capsys)["patterns"] == 4
+
+
+def test_dual_image_of_the_corner_shows_its_interreflection(tmp_path, capsys):
+    """The paper's Fig. 6: in the corner every bounce between walls and floor carries 20-40 %
+    of the light, and the dual photograph Tᵀ1 holds it. The default (global part) comes close
+    to the simulator's true Tᵀ1 (measured 5.0 %: the tents smooth the bounced light across the
+    seams, where it changes abruptly on the grid); sparse rows alone leave it out (14.7 %)."""
+    scan = tmp_path / "corner.h5"
+    camera = "camera://sim?scene=corner&camera=24x24"
+    argv = ["scan", "transport", "--camera", camera, "--size", "24", "--patterns", "300"]
+    assert main([*argv, "--out", str(scan), "--quiet"]) == 0
+    with h5py.File(scan) as handle:
+        truth = handle["ground_truth/dual"][()]
+    errors = {}
+    for model, options in (("global", []), ("sparse", ["--no-global-light"])):
+        transport = tmp_path / f"T-{model}.npz"
+        command = ["reconstruct", str(scan), "--out", str(transport), "--quiet", *options]
+        assert main(command) == 0
+        out = tmp_path / f"dual-{model}.npy"
+        assert main(["dual", str(transport), "--out", str(out)]) == 0
+        dual = np.load(out)
+        errors[model] = np.linalg.norm(dual - truth) / np.linalg.norm(truth)
+    assert errors["global"] < 0.07 and errors["sparse"] > 2.5 * errors["global"]
