@@ -14,8 +14,10 @@ Scenes: interreflection off and on (``--scene card``, the default, or ``--scene 
 each reconstructed by the default (sparse cells plus the global part) and with
 ``--no-global-light`` (sparse rows only, the paper's Eq. 8 and the default before the global
 part). Beside the held-out random halves, every row relights structured patterns (two half
-planes, a checker, a spot, a photograph) and the flood against the scene's true T, over all
-camera pixels. ``--noise F`` adds camera noise: Gaussian, F x the brightest half-lit pixel,
+planes, a checker, a spot, a photograph), the held-out random halves and the flood against the
+scene's true T, over all camera pixels (``relight %`` is against the scan's photographs, as
+``dualpix validate`` measures it: with camera noise, that includes the photographs' own).
+``--noise F`` adds camera noise: Gaussian, F x the brightest half-lit pixel,
 to every image of the scan.
 The load average is printed with every row: timings on a shared machine are only as good as
 the load lets them be. Prints a table, then one JSON line with every figure.
@@ -178,7 +180,8 @@ def main() -> None:
     rows = []
     print(
         f"{'interrefl.':>10} {'model':>7} | {'lit px':>7} {'seconds':>8} {'peak GiB':>8} "
-        f"{'load':>5} | {'relight %':>9} {'struct. %':>9} {'flood %':>7} {'sample %':>8} | "
+        f"{'load':>5} | {'relight %':>9} {'vs T %':>7} {'struct. %':>9} {'flood %':>7} "
+        f"{'sample %':>8} | "
         f"{'reference s':>11} {'sample %':>8} {'speed-up':>8}"
     )
     with tempfile.TemporaryDirectory() as workdir:
@@ -216,6 +219,10 @@ def main() -> None:
                 scene.render(structured.T).T,
             )
             flood_error = relative_error(transport.relight(flood).ravel(), scene.render(flood))
+            random_error = relative_error(
+                np.stack([transport.relight(light).ravel() for light in lights]),
+                scene.render(lights.T).T,
+            )
             lit = len(scene.lit_pixels())
             row = {
                 "interreflection": label,
@@ -226,6 +233,7 @@ def main() -> None:
                 "load_average": max(started_load, load()),
                 "relight_error_pct": 100 * report["relative_error"],
                 "psnr_db": report["psnr_db"],
+                "random_truth_error_pct": 100 * random_error,
                 "structured_error_pct": 100 * structured_error,
                 "flood_error_pct": 100 * flood_error,
                 "sample_error_pct": 100 * ours,
@@ -238,7 +246,8 @@ def main() -> None:
             print(
                 f"{label:>10} {model:>7} | {lit:>7} {seconds:>8.1f} {peak:>8.2f} "
                 f"{row['load_average']:>5.2f} | {row['relight_error_pct']:>9.2f} "
-                f"{row['structured_error_pct']:>9.2f} {row['flood_error_pct']:>7.2f} "
+                f"{row['random_truth_error_pct']:>7.2f} {row['structured_error_pct']:>9.2f} "
+                f"{row['flood_error_pct']:>7.2f} "
                 f"{row['sample_error_pct']:>8.2f} | {row['reference_seconds']:>11.0f} "
                 f"{row['reference_sample_error_pct']:>8.2f} {row['speedup']:>7.1f}x",
                 flush=True,
