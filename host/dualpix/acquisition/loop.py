@@ -55,17 +55,33 @@ class ScanLoop:
                 writer.packed_patterns(validation=True),
             ),
         ]
-        total = writer.count + writer.validation_count
-        started, first_index = time.perf_counter(), writer.completed + writer.validation_completed
+        structured_first = writer.count + writer.validation_count
+        total = structured_first + writer.structured_count
+        started = time.perf_counter()
+        first_index = writer.completed + writer.validation_completed + writer.structured_completed
+
+        def done(index: int) -> None:
+            rate = (index + 1 - first_index) / (time.perf_counter() - started)
+            bar(index + 1, total, self._status(rate))
+
         with stop_on_signals() as stop:
             try:
-                for record, first, done, packed in work:
-                    for offset, row in enumerate(_rows(packed, done, self.pixels), start=done):
+                for record, first, completed, packed in work:
+                    for offset, row in enumerate(_rows(packed, completed, self.pixels), completed):
                         if stop.requested:
                             break
                         self._pattern(record, first + offset, row, bar)
-                        rate = (first + offset + 1 - first_index) / (time.perf_counter() - started)
-                        bar(first + offset + 1, total, self._status(rate))
+                        done(first + offset)
+                # structured validation patterns last: one frame of grey levels each, read as
+                # pattern k+V+i's positive half (which keys a simulator's noise and names a
+                # folder camera's file)
+                for offset in range(writer.structured_completed, writer.structured_count):
+                    if stop.requested:
+                        break
+                    index = structured_first + offset
+                    levels = writer.structured_levels(offset)
+                    writer.append_structured(self._measure(levels, index, "positive"))
+                    done(index)
             except KeyboardInterrupt:
                 stop.requested = True
         self.report.interrupted = stop.requested

@@ -15,6 +15,7 @@ from dualpix.acquisition.loop import LoopReport, ScanLoop
 from dualpix.acquisition.preview import Preview
 from dualpix.acquisition.progress import ProgressBar
 from dualpix.display.frame_timing import FrameStats
+from dualpix.display.projector import shown_levels
 from dualpix.display.spec import open_projector
 from dualpix.errors import DualpixError
 from dualpix.hardware.cameras import open_camera
@@ -23,6 +24,7 @@ from dualpix.hardware.sensors import open_sensor
 from dualpix.io.acquisition_file import read_header
 from dualpix.io.acquisition_writer import AcquisitionWriter, check_free_space, planned_bytes
 from dualpix.io.limits import byte_size, memory_budget
+from dualpix.io.structured_patterns import load_structured_patterns
 from dualpix.patterns import PatternRows, grid_problem
 
 
@@ -80,6 +82,8 @@ class ScanOptions:
     """reconstruct the scan so far every this many patterns (0: never)"""
     preview_out: Path | None = None
     """the preview image; default ``out`` with ``.preview.png``"""
+    validation_patterns: Path | None = None
+    """transport: a folder of images measured as structured held-out frames, after the rest"""
 
     def __post_init__(self) -> None:
         if self.resume and self.overwrite:
@@ -106,6 +110,8 @@ class ScanSummary:
     frames: FrameStats
     preview: dict | None = None
     """where the live preview went: its PNG, its window's monitor (None: none), updates"""
+    structured: tuple[int, int] = (0, 0)
+    """structured validation patterns measured, and planned"""
 
 
 def scan_single_pixel(
@@ -155,6 +161,8 @@ class _Setup:
     """readings per half, from the caller or the file resumed"""
     wait: float = 0.0
     """seconds to wait before each reading, from the caller or the file resumed"""
+    structured: tuple[list[str], np.ndarray] | None = None
+    """a new transport scan's structured validation patterns: names and levels as shown"""
 
 
 def _setup(mode: str, plan, url, projector_spec, out: Path, options: ScanOptions) -> _Setup:
@@ -168,6 +176,7 @@ def _setup(mode: str, plan, url, projector_spec, out: Path, options: ScanOptions
             raise DualpixError(f"a new {mode} scan needs --{_DEVICE[mode]} URL")
         if not out.parent.is_dir():
             raise DualpixError(f"cannot create {out}: folder {out.parent} does not exist")
+        structured = _structured(mode, plan, options)
         _check_room(plan, out, ())  # the patterns alone, before anything is opened
         return _Setup(
             plan,
@@ -176,6 +185,12 @@ def _setup(mode: str, plan, url, projector_spec, out: Path, options: ScanOptions
             options.region,
             repeats=options.repeats or 1,
             wait=options.wait or 0.0,
+            structured=structured,
+        )
+    if options.validation_patterns is not None:
+        raise DualpixError(
+            f"--resume: {out} holds its own structured patterns (or none); leave "
+            "--validation-patterns out"
         )
     if not out.exists():
         raise DualpixError(f"--resume: {out} does not exist; start the scan without --resume")
@@ -204,6 +219,17 @@ def _setup(mode: str, plan, url, projector_spec, out: Path, options: ScanOptions
     )
 
 
+def _structured(mode: str, plan: ScanPlan, options: ScanOptions):
+    """The folder's structured patterns, checked and rounded to the levels the projector shows,
+    before anything is opened or measured; None without a folder."""
+    if options.validation_patterns is None:
+        return None
+    if mode != "transport":
+        raise DualpixError("--validation-patterns needs a transport scan (a camera image each)")
+    names, levels = load_structured_patterns(options.validation_patterns, plan.grid_shape)
+    return names, shown_levels(levels)
+
+
 def _stored_number(attrs: dict, name: str, default: float):
     """A number the resumed file records (its own repeats and wait), or ``default``."""
     value = attrs.get(name)
@@ -229,7 +255,8 @@ def _scan(mode, plan, url, projector_spec, out: Path, options: ScanOptions) -> S
     """Measure the plan, writing the acquisition file ``out`` as it goes.
 
     Dark and flood readings come first; then each pattern's positive and negative halves,
-    then the held-out validation patterns (further rows of the same pattern set). Ctrl-C stops
+    then the held-out validation patterns (further rows of the same pattern set), then any
+    structured validation patterns, one image each. Ctrl-C stops
     after the current pattern with everything measured so far on disk, and ``resume`` goes on
     from there. An existing file is never replaced unless ``overwrite`` says so: it may hold a
     scan.
@@ -254,7 +281,9 @@ def _scan(mode, plan, url, projector_spec, out: Path, options: ScanOptions) -> S
             else:
                 writer = _create(mode, plan, setup, placement, projector, sensor, out, options)
             with writer, ProgressBar("scan", options.progress) as bar:
-                resumed_from = writer.completed + writer.validation_completed
+                resumed_from = (
+                    writer.completed + writer.validation_completed + writer.structured_completed
+                )
                 preview = _preview(options, out, writer, projector)
                 try:
                     loop = ScanLoop(writer, plan.grid_shape, projector, sensor, options, preview)
@@ -267,6 +296,7 @@ def _scan(mode, plan, url, projector_spec, out: Path, options: ScanOptions) -> S
                     report.warnings.extend(preview.warnings)
                 writer.flush()
                 measured, validated = writer.completed, writer.validation_completed
+                structured = (writer.structured_completed, writer.structured_count)
         finally:
             sensor.close()
         frames = projector.timer.stats()
@@ -282,6 +312,7 @@ def _scan(mode, plan, url, projector_spec, out: Path, options: ScanOptions) -> S
         report,
         frames,
         preview.report() if preview is not None else None,
+        structured,
     )
 
 
@@ -293,7 +324,9 @@ def _preview(options: ScanOptions, out: Path, writer, projector) -> Preview | No
     return Preview(path, options.preview, writer, getattr(projector, "monitor", None))
 
 
-def _check_room(plan: ScanPlan, out: Path, measurement_shape: tuple[int, ...]) -> None:
+def _check_room(
+    plan: ScanPlan, out: Path, measurement_shape: tuple[int, ...], structured_bytes: int = 0
+) -> None:
     """Refuse, before measuring, a plan whose file the disk cannot hold, or whose patterns
     alone (one bit per cell, the least any reconstruction must hold) exceed this machine's
     memory, with the figures; the dense operator of today's solvers takes 32 times that."""
@@ -312,7 +345,7 @@ def _check_room(plan: ScanPlan, out: Path, measurement_shape: tuple[int, ...]) -
             f"{out}: {memory}, more than the {byte_size(budget)} this machine allows; scan at "
             f"most {fits} patterns (--ratio {fits / pixels:.3g}) or a smaller --size"
         )
-    check_free_space(out, needed)
+    check_free_space(out, needed + structured_bytes)
 
 
 def _create(mode, plan: ScanPlan, setup: _Setup, placement, projector, sensor, out, options):
@@ -333,7 +366,9 @@ def _create(mode, plan: ScanPlan, setup: _Setup, placement, projector, sensor, o
     projector.show(np.ones(plan.grid_shape, dtype=np.uint8))
     time.sleep(options.wait)
     flood = np.asarray(sensor.measure(0, "flood"), dtype=np.float32)
-    _check_room(plan, out, dark.shape)
+    structured = setup.structured
+    extra = 0 if structured is None else structured[1].nbytes + 4 * len(structured[0]) * dark.size
+    _check_room(plan, out, dark.shape, extra)
     writer = AcquisitionWriter(
         out,
         mode,
@@ -343,6 +378,7 @@ def _create(mode, plan: ScanPlan, setup: _Setup, placement, projector, sensor, o
         measurement_shape=dark.shape,
         attrs=attrs,
         validation_patterns=PatternRows(plan.seed, plan.grid_shape, plan.validation, plan.count),
+        structured=structured,
     )
     writer.write_dataset("dark", dark)
     writer.write_dataset("flood", flood)

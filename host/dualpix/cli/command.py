@@ -1,6 +1,7 @@
 """The ``dualpix`` command line: every failure is one line on stderr and a non-zero exit."""
 
 import argparse
+import dataclasses
 import json
 import os
 import re
@@ -130,6 +131,13 @@ def _build_parser() -> argparse.ArgumentParser:
     single.add_argument("--sensor", help="sensor URL, e.g. sim://?scene=camera")
     transport = modes.add_parser("transport", help="one camera image per frame")
     transport.add_argument("--camera", help="camera URL, e.g. camera://sim")
+    transport.add_argument(
+        "--validation-patterns",
+        type=Path,
+        metavar="DIR",
+        help="folder of images (PNG, TIFF, .npy of the grid's size) measured as held-out "
+        "frames in grey levels, for dualpix validate",
+    )
     for parser_ in (single, transport):
         parser_.add_argument(
             "--projector", help="offscreen[:WxH] or window:MONITOR (default offscreen)"
@@ -386,20 +394,27 @@ def _scan(args) -> dict:
         wait=None if args.wait is None else args.wait / 1000.0,  # milliseconds given
         preview=args.preview or 0,
         preview_out=args.preview_out,
+        validation_patterns=getattr(args, "validation_patterns", None),
     )
     plan = summary.plan
+    structured, planned_structured = summary.structured
     state = "interrupted" if summary.interrupted else "done"
     text = sys.stderr if args.json else sys.stdout
     print(
         f"{state}: {summary.measured}/{plan.count} patterns"
         + (f" + {summary.validated}/{plan.validation} held out" if plan.validation else "")
+        + (f" + {structured}/{planned_structured} structured" if planned_structured else "")
         + (f" (resumed from {summary.resumed_from})" if args.resume else "")
         + f" in {summary.seconds:.1f} s -> {summary.path}",
         file=text,
     )
     for warning in summary.loop.warnings:
         print(f"dualpix: warning: {warning}", file=sys.stderr)
-    unfinished = summary.measured < plan.count or summary.validated < plan.validation
+    unfinished = (
+        summary.measured < plan.count
+        or summary.validated < plan.validation
+        or structured < planned_structured
+    )
     if unfinished:
         print(f"resume with: {_resume_command(args, summary)}", file=text)
     else:
@@ -409,6 +424,7 @@ def _scan(args) -> dict:
         "measured": summary.measured,
         "planned": plan.count,
         "validation": summary.validated,
+        "structured": structured,
         "resumed_from": summary.resumed_from,
         "seconds": round(summary.seconds, 3),
         "interrupted": summary.interrupted,
@@ -756,21 +772,39 @@ def _validate(args) -> dict:
         check_figure(args.figure)
     transports = load_transports(args.transport_file)
     acquisition = read_acquisition(args.scan_file)
+    if args.figure is not None and acquisition.validation is None:
+        raise DualpixError(
+            f"{args.scan_file}: --figure shows held-out random patterns and this scan has none "
+            "(scan transport --validation V); leave --figure out"
+        )
     report = validate(transports, acquisition)
-    relative, differential = _percent(report.relative_error), _percent(report.differential_error)
-    lines = [
-        f"{report.patterns} held-out patterns (measured, never used to reconstruct T), relit "
-        "with T and compared with what the camera took:",
-        f"  photographs (positive half less the dark frame): relative error {relative}, "
-        f"PSNR {report.psnr_db:.2f} dB (peak: the brightest photographed value)",
-        "  differential images (positive less negative half, which cancels the dark level "
-        f"and ambient light): relative error {differential}",
-    ]
+    lines = []
+    if report.patterns:
+        relative = _percent(report.relative_error)
+        differential = _percent(report.differential_error)
+        lines += [
+            f"{report.patterns} held-out patterns (measured, never used to reconstruct T), "
+            "relit with T and compared with what the camera took:",
+            f"  photographs (positive half less the dark frame): relative error {relative}, "
+            f"PSNR {report.psnr_db:.2f} dB (peak: the brightest photographed value)",
+            "  differential images (positive less negative half, which cancels the dark "
+            f"level and ambient light): relative error {differential}",
+        ]
+    if report.structured:
+        lines.append(
+            f"{len(report.structured)} structured patterns (grey levels, held out), relit and "
+            "compared with their photographs less the dark frame:"
+        )
+        lines += [f"  {_pattern_error(error)}" for error in report.structured]
+    if report.flood is not None:
+        lines.append(f"{_pattern_error(report.flood)} (T 1 against the flood frame less dark)")
     result = {
         "patterns": report.patterns,
         "relative_error": report.relative_error,
         "psnr_db": report.psnr_db,
         "differential_error": report.differential_error,
+        "structured": [dataclasses.asdict(error) for error in report.structured],
+        "flood_error": report.flood.relative_error if report.flood else None,
     }
     if args.figure is not None:
         from dualpix.cli.figures import validation_figure
@@ -791,6 +825,16 @@ def _validate(args) -> dict:
     if not args.json:
         print("\n".join(lines))
     return result
+
+
+def _pattern_error(error) -> str:
+    """``NAME: relative error 1.23 %, PSNR 40.00 dB``, or why there are no figures."""
+    if error.relative_error is None:
+        return f"{error.name}: the photograph is black (nothing above the dark frame)"
+    return (
+        f"{error.name}: relative error {_percent(error.relative_error)}, "
+        f"PSNR {error.psnr_db:.2f} dB"
+    )
 
 
 def _percent(fraction: float) -> str:

@@ -64,6 +64,8 @@ pixel, ``weight[i]`` holding that bit's value in its channel"""
 GREY_OPTIONS = ("black", "white", "gamma", "channel")
 """the options that make a 0/1 frame into light, meaningless for bit planes"""
 AUTO_CELL = 2
+GREY_CODES = 255
+"""a grid is uploaded as 8-bit codes: grey level l is shown as round(255 l) / 255"""
 CHANNELS = {
     "white": (1.0, 1.0, 1.0),
     "r": (1.0, 0.0, 0.0),
@@ -153,6 +155,16 @@ class ProjectorSettings:
         return cls(**given)
 
 
+def _grey_codes(levels: np.ndarray) -> np.ndarray:
+    """Grey levels as the texture's 8-bit codes, rounded to the nearest (not truncated)."""
+    return np.rint(np.clip(levels, 0.0, 1.0) * GREY_CODES).astype(np.uint8)
+
+
+def shown_levels(levels: np.ndarray) -> np.ndarray:
+    """The grey levels a projector really shows for ``levels``: what T is compared under."""
+    return _grey_codes(levels).astype(np.float32) / GREY_CODES
+
+
 def _grey_options_refused(bitplanes, options: list[str]) -> str:
     named = ", ".join(options)
     return (
@@ -237,7 +249,9 @@ class Projector:
         return self.placement
 
     def show(self, grid: np.ndarray) -> None:
-        """Display a 0/1 grid of the placed shape in the region; black everywhere else."""
+        """Display a 0/1 grid of the placed shape in the region; black everywhere else. A
+        float grid of grey levels in [0, 1] is shown as :func:`shown_levels` of it: linear
+        light between the black and white levels, gamma-encoded like 0 and 1."""
         self._require_placement()
         if self.bitplanes:
             raise DualpixError(
@@ -276,7 +290,8 @@ class Projector:
         self._draw()
 
     def _do_show(self, grid: np.ndarray) -> None:
-        self._texture.write(np.ascontiguousarray(grid * 255, dtype=np.uint8).tobytes())
+        codes = _grey_codes(grid) if grid.dtype.kind == "f" else grid * GREY_CODES
+        self._texture.write(np.ascontiguousarray(codes, dtype=np.uint8).tobytes())
         self._draw()
 
     def _draw(self) -> None:

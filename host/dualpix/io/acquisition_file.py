@@ -18,6 +18,10 @@ from dualpix.patterns import grid_problem, unpack_signs
 FORMAT = "dualpix-acquisition"
 VERSION = 1
 MODES = ("single-pixel", "transport")
+HALVES = ("positive", "negative")
+"""what each random pattern measures"""
+STRUCTURED_FRAMES = ("images",)
+"""what each structured validation pattern measures: one image under its grey levels"""
 _DAMAGE = (OSError, KeyError, RuntimeError, TypeError, ValueError)
 """what h5py raises on a damaged file: each becomes one line"""
 
@@ -32,6 +36,18 @@ class Measurements:
 
     def signs(self, pixels: int, dtype: type = np.float32) -> np.ndarray:
         return unpack_signs(self.patterns, pixels, dtype)
+
+
+@dataclass
+class StructuredFrames:
+    """Structured validation patterns (any images, shown as grey levels) and the camera image
+    under each: the completed ones, row for row."""
+
+    names: list[str]
+    patterns: np.ndarray
+    """(S, h, w) float32 light levels in [0, 1], as shown"""
+    images: np.ndarray
+    """(S, *M) float32"""
 
 
 @dataclass
@@ -50,6 +66,7 @@ class Acquisition:
     dark: np.ndarray | None = None
     flood: np.ndarray | None = None
     validation: Measurements | None = None
+    structured: StructuredFrames | None = None
     attrs: dict = field(default_factory=dict)
 
     @property
@@ -197,6 +214,9 @@ def _read(path: Path, handle) -> Acquisition:
                 f"{path}: validation images {validation.positive.shape[1:]} differ from "
                 f"the scan's {measurement}"
             )
+    structured = None
+    if group is not None and _member(path, group, "structured", optional=True) is not None:
+        structured = _read_structured(path, group["structured"], pattern_shape, measurement)
     extras = {name: _extra(path, handle, name, measurement) for name in ("dark", "flood")}
     return Acquisition(
         path=path,
@@ -211,6 +231,7 @@ def _read(path: Path, handle) -> Acquisition:
         dark=extras["dark"],
         flood=extras["flood"],
         validation=validation,
+        structured=structured,
         attrs={key: text(v) if isinstance(v, bytes) else v for key, v in header.attrs.items()},
     )
 
@@ -306,6 +327,65 @@ def _read_series(path: Path, group, completed: int, pattern_shape: tuple[int, in
                 "remeasure them or lower 'completed'"
             )
     return packed, positive, negative
+
+
+def structured_parts(path: Path, group, pattern_shape: tuple[int, int], measurement: tuple):
+    """A ``validation/structured`` group's names, grey levels (read, finite, in [0, 1]), images
+    dataset and ``completed``, each checked before use; the images themselves are not read."""
+    where = "validation/structured/"
+    done = _integer(path, dict(group.attrs), "completed", where)
+    levels, names, images = (
+        _member(path, group, name, dataset=True) for name in ("patterns", "names", "images")
+    )
+    count = levels.shape[0] if levels.ndim else 0
+    if levels.dtype.kind != "f" or levels.shape != (count, *pattern_shape) or count < 1:
+        raise DualpixError(
+            f"{path}: {where}patterns has shape {levels.shape} and type {levels.dtype}; expected "
+            f"float grey levels (S, {pattern_shape[0]}, {pattern_shape[1]}), S >= 1"
+        )
+    if names.dtype.kind not in "SO" or names.shape != (count,):
+        raise DualpixError(
+            f"{path}: {where}names has shape {names.shape} and type {names.dtype}; expected "
+            f"{count} strings, one per pattern"
+        )
+    if images.dtype.kind not in "fiu" or images.shape != (count, *measurement):
+        raise DualpixError(
+            f"{path}: {where}images has shape {images.shape} and type {images.dtype}; expected "
+            f"numbers ({count}, {', '.join(str(n) for n in measurement)}), one scan image each"
+        )
+    if not 0 <= done <= count:
+        raise DualpixError(f"{path}: {where}completed is {done}, outside 0..{count}")
+    values = int(np.prod(measurement, dtype=np.int64))
+    needed = count * 4 * (pattern_shape[0] * pattern_shape[1] + values)
+    if needed > memory_budget():
+        raise DualpixError(
+            f"{path}: {where} needs about {byte_size(needed)} of memory, more than the "
+            f"{byte_size(memory_budget())} this machine allows; use a machine with more memory"
+        )
+    grey = levels[()].astype(np.float32)
+    if not (np.isfinite(grey).all() and grey.min() >= 0 and grey.max() <= 1):
+        raise DualpixError(
+            f"{path}: {where}patterns holds values outside 0..1 (or NaN); the file is damaged"
+        )
+    words = [text(name) for name in names[()]]
+    if any(word is None for word in words):
+        raise DualpixError(f"{path}: {where}names holds something other than text")
+    return words, grey, images, done
+
+
+def _read_structured(path: Path, group, pattern_shape, measurement) -> StructuredFrames | None:
+    """The completed structured patterns and their images, checked (None: none completed)."""
+    names, levels, images, done = structured_parts(path, group, pattern_shape, measurement)
+    if done == 0:
+        return None
+    measured = images[:done].astype(np.float32)
+    bad = np.flatnonzero(~np.isfinite(measured.reshape(done, -1)).all(axis=1))
+    if bad.size:
+        raise DualpixError(
+            f"{path}: validation/structured/images[{bad[0]}] is NaN or infinite ({bad.size} "
+            "images); remeasure them or lower its 'completed'"
+        )
+    return StructuredFrames(names[:done], levels[:done], measured)
 
 
 def _extra(path: Path, handle, name: str, measurement: tuple) -> np.ndarray | None:

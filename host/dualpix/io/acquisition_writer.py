@@ -21,10 +21,13 @@ import numpy as np
 from dualpix.errors import DualpixError
 from dualpix.io.acquisition_file import (
     FORMAT,
+    HALVES,
     MODES,
+    STRUCTURED_FRAMES,
     VERSION,
     Acquisition,
     read_header,
+    structured_parts,
     text,
 )
 from dualpix.io.limits import byte_size
@@ -57,18 +60,18 @@ def check_free_space(path: Path, needed: int) -> None:
 class _Series:
     """One set of patterns with both halves measured in order: the scan's or the validation's."""
 
-    def __init__(self, group, completed: int | None = None):
+    def __init__(self, group, completed: int | None = None, frames: tuple[str, ...] = HALVES):
         self.group = group
+        self.frames = frames
+        """the datasets each pattern fills: both halves, or a structured pattern's image"""
         self.count = len(group["patterns"])
         self.completed = int(group.attrs["completed"]) if completed is None else completed
-        self.pending: list[tuple[np.ndarray, np.ndarray]] = []
+        self.pending: list[tuple[np.ndarray, ...]] = []
 
     @classmethod
     def create(cls, group, rows: "PatternRows | np.ndarray", measurement_shape: tuple[int, ...]):
         """Lay out a new series: its patterns (written a block at a time) and both halves, full
         size, allocated now and NaN until measured."""
-        import h5py
-
         count = rows.count if isinstance(rows, PatternRows) else len(rows)
         group.attrs["completed"] = 0
         if isinstance(rows, PatternRows):
@@ -81,30 +84,28 @@ class _Series:
                 first += len(block)
         else:
             group.create_dataset("patterns", data=rows, dtype=np.uint8)
-        per_pattern = 4 * int(np.prod(measurement_shape, dtype=np.int64))
-        chunk_rows = max(1, min(count, FLUSH_PATTERNS, CHUNK_BYTES // max(per_pattern, 1)))
-        early = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
-        early.set_alloc_time(h5py.h5d.ALLOC_TIME_EARLY)
-        for name in ("positive", "negative"):
-            group.create_dataset(
-                name,
-                shape=(count, *measurement_shape),
-                dtype=np.float32,
-                chunks=(chunk_rows, *measurement_shape),
-                fillvalue=np.nan,
-                fill_time="alloc",
-                dcpl=early,
-            )
+        _allocate(group, HALVES, count, measurement_shape)
         return cls(group)
 
-    def append(self, positive, negative) -> None:
+    @classmethod
+    def create_structured(cls, group, names: list[str], levels: np.ndarray, measurement_shape):
+        """Lay out the structured patterns: their grey levels and names now, one image each,
+        allocated now and NaN until measured."""
+        group.attrs["completed"] = 0
+        group.create_dataset("patterns", data=np.asarray(levels, dtype=np.float32))
+        group.create_dataset("names", data=np.array([_fixed(n) for n in names]))
+        _allocate(group, STRUCTURED_FRAMES, len(names), measurement_shape)
+        return cls(group, frames=STRUCTURED_FRAMES)
+
+    def append(self, *measured) -> None:
         if self.completed + len(self.pending) >= self.count:
+            kind = {"/": "", "/validation": "validation "}.get(self.group.name, "structured ")
             raise DualpixError(
-                f"{self.group.file.filename}: all {self.count} planned "
-                f"{'validation ' if self.group.name != '/' else ''}patterns already measured"
+                f"{self.group.file.filename}: all {self.count} planned {kind}patterns already "
+                "measured"
             )
-        halves = (np.asarray(positive), np.asarray(negative))
-        expected = self.group["positive"].shape[1:]
+        halves = tuple(np.asarray(value) for value in measured)
+        expected = self.group[self.frames[0]].shape[1:]
         for half in halves:
             if half.shape != expected:
                 raise DualpixError(
@@ -118,8 +119,8 @@ class _Series:
         if not self.pending:
             return
         start, stop = self.completed, self.completed + len(self.pending)
-        self.group["positive"][start:stop] = np.stack([p for p, _ in self.pending])
-        self.group["negative"][start:stop] = np.stack([n for _, n in self.pending])
+        for index, name in enumerate(self.frames):
+            self.group[name][start:stop] = np.stack([row[index] for row in self.pending])
         sync()
         self.group.attrs["completed"] = stop
         self.completed = stop
@@ -131,7 +132,8 @@ class AcquisitionWriter:
 
     ``validation_patterns`` (like the scan's: packed rows, or ``PatternRows`` generated a block
     at a time) go to ``validation/``: held-out patterns measured the same way that
-    reconstruction never uses.
+    reconstruction never uses. ``structured`` (names and (S, h, w) grey levels) go to
+    ``validation/structured/``: one image per pattern, measured after all the others.
     """
 
     def __init__(
@@ -144,6 +146,7 @@ class AcquisitionWriter:
         measurement_shape: tuple[int, ...] = (),
         attrs: dict | None = None,
         validation_patterns: "PatternRows | np.ndarray | None" = None,
+        structured: tuple[list[str], np.ndarray] | None = None,
     ):
         import h5py
 
@@ -176,6 +179,13 @@ class AcquisitionWriter:
             if held_out is not None and (_count(held_out) > 0):
                 group = self._file.create_group("validation")
                 self._validation = _Series.create(group, held_out, self.measurement_shape)
+            self._structured = None
+            if structured is not None and len(structured[0]):
+                group = self._file.require_group("validation")
+                group.attrs.setdefault("completed", 0)  # no random held-out rows: none done
+                self._structured = _Series.create_structured(
+                    group.create_group("structured"), *structured, self.measurement_shape
+                )
             self._sync()
         except OSError as error:
             self._abandon()
@@ -212,11 +222,14 @@ class AcquisitionWriter:
             writer.repaired = []
             writer._main = writer._checked_series(writer._file, header.count, header.completed)
             group = writer._file.get("validation")
-            writer._validation = None
+            writer._validation = writer._structured = None
             if isinstance(group, h5py.Group):
-                done = group.attrs.get("completed")
-                done = int(done) if isinstance(done, (int, np.integer)) else -1
-                writer._validation = writer._checked_series(group, header.validation, done)
+                if "patterns" in group or "structured" not in group:
+                    done = _stored_completed(group)
+                    writer._validation = writer._checked_series(group, header.validation, done)
+                structured = group.get("structured")
+                if isinstance(structured, h5py.Group):
+                    writer._structured = writer._checked_structured(structured, header)
             writer._check_rows(header.seed, header.pattern_shape)
         except DualpixError:
             writer._file.close()
@@ -225,18 +238,17 @@ class AcquisitionWriter:
         writer._last_flush = time.monotonic()
         return writer
 
-    def _checked_series(self, group, count: int, completed: int) -> _Series:
+    def _checked_series(self, group, count: int, completed: int, frames=HALVES) -> _Series:
         """A series whose datasets agree with its attributes; ``completed`` lowered to its
         first row that holds no data."""
         import h5py
 
         where = f"{group.name.strip('/')}/" if group.name != "/" else ""
-        for name in ("patterns", "positive", "negative"):
+        for name in ("patterns", *frames):
             if not isinstance(group.get(name), h5py.Dataset):
                 raise DualpixError(f"{self.path}: {where}{name} is missing; not a resumable scan")
         lengths = {
-            name: group[name].shape[0] if group[name].ndim else -1
-            for name in ("patterns", "positive", "negative")
+            name: group[name].shape[0] if group[name].ndim else -1 for name in ("patterns", *frames)
         }
         if set(lengths.values()) != {count}:
             raise DualpixError(
@@ -247,16 +259,24 @@ class AcquisitionWriter:
             raise DualpixError(
                 f"{self.path}: {where}completed is {completed}, outside 0..{count}; not resumable"
             )
-        if group["positive"].shape != group["negative"].shape:
+        if len({group[name].shape for name in frames}) != 1:
             raise DualpixError(f"{self.path}: {where}positive and negative differ in shape")
-        written = _written_rows(group, completed)
+        written = _written_rows(group, completed, frames)
         if written < completed:
             group.attrs["completed"] = written
             self.repaired.append(
                 f"{where}completed lowered from {completed} to {written}: rows {written}-"
                 f"{completed - 1} hold no data and are measured again"
             )
-        return _Series(group, written)
+        return _Series(group, written, frames)
+
+    def _checked_structured(self, group, header) -> _Series:
+        """The structured patterns' series, checked as the reader checks them (their levels
+        are what a resumed scan shows), its images of the scan's shape."""
+        main_shape = self._main.group["positive"].shape[1:]
+        names, _, _, _ = structured_parts(self.path, group, header.pattern_shape, main_shape)
+        done = _stored_completed(group)
+        return self._checked_series(group, len(names), done, STRUCTURED_FRAMES)
 
     def _check_rows(self, seed: int, shape: tuple[int, int]) -> None:
         """The stored patterns must be the seed's: a resumed scan shows the stored rows, and
@@ -323,6 +343,18 @@ class AcquisitionWriter:
         return self._main.completed
 
     @property
+    def structured_count(self) -> int:
+        return self._structured.count if self._structured else 0
+
+    @property
+    def structured_completed(self) -> int:
+        return self._structured.completed if self._structured else 0
+
+    def structured_levels(self, index: int) -> np.ndarray:
+        """Structured pattern ``index``'s grey levels as stored (what a resumed scan shows)."""
+        return self._structured.group["patterns"][index]
+
+    @property
     def validation_completed(self) -> int:
         return self._validation.completed if self._validation else 0
 
@@ -338,6 +370,13 @@ class AcquisitionWriter:
         self._validation.append(positive, negative)
         self._flush_if_due(self._validation)
 
+    def append_structured(self, image: np.ndarray) -> None:
+        """Record the next structured pattern's camera image."""
+        if self._structured is None:
+            raise DualpixError(f"{self.path}: this scan has no structured validation patterns")
+        self._structured.append(image)
+        self._flush_if_due(self._structured)
+
     def _flush_if_due(self, series: _Series) -> None:
         due = time.monotonic() - self._last_flush >= FLUSH_SECONDS
         if len(series.pending) >= FLUSH_PATTERNS or due:
@@ -348,7 +387,7 @@ class AcquisitionWriter:
         if self._failed is not None:
             return
         try:
-            for series in (self._main, self._validation):
+            for series in (self._main, self._validation, self._structured):
                 if series is not None:
                     series.write(self._sync)
             self._file.flush()
@@ -430,22 +469,50 @@ class AcquisitionWriter:
             pass
 
 
+def _allocate(group, names: tuple[str, ...], count: int, measurement_shape) -> None:
+    """Measurement datasets of ``count`` rows, full size, allocated now and NaN until measured;
+    chunked by the rule docs/formats.md gives."""
+    import h5py
+
+    per_pattern = 4 * int(np.prod(measurement_shape, dtype=np.int64))
+    chunk_rows = max(1, min(count, FLUSH_PATTERNS, CHUNK_BYTES // max(per_pattern, 1)))
+    early = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+    early.set_alloc_time(h5py.h5d.ALLOC_TIME_EARLY)
+    for name in names:
+        group.create_dataset(
+            name,
+            shape=(count, *measurement_shape),
+            dtype=np.float32,
+            chunks=(chunk_rows, *measurement_shape),
+            fillvalue=np.nan,
+            fill_time="alloc",
+            dcpl=early,
+        )
+
+
 def _fixed(value: str) -> np.bytes_:
     """A string attribute as fixed-length UTF-8 bytes: stored in the attribute itself, not in
     HDF5's global heap, whose damaged entries can send the library into a loop on reading."""
     return np.bytes_(value.encode("utf-8"))
 
 
-def _written_rows(group, completed: int, block: int = 4096) -> int:
-    """How many of the first ``completed`` rows hold data (no row of NaN in either half)."""
+def _written_rows(group, completed: int, frames=HALVES, block: int = 4096) -> int:
+    """How many of the first ``completed`` rows hold data (no row of NaN in any of ``frames``)."""
     for first in range(0, completed, block):
         stop = min(completed, first + block)
-        for name in ("positive", "negative"):
+        for name in frames:
             values = group[name][first:stop].reshape(stop - first, -1)
             empty = np.flatnonzero(np.isnan(values).all(axis=1)) if values.size else []
             if len(empty):
                 return first + int(empty[0])
     return completed
+
+
+def _stored_completed(group) -> int:
+    """A group's ``completed`` attribute, or -1 (refused by the range check) if it is not an
+    integer."""
+    done = group.attrs.get("completed")
+    return int(done) if isinstance(done, (int, np.integer)) else -1
 
 
 def _count(rows) -> int:
