@@ -9,6 +9,8 @@ import pytest
 import scipy.sparse
 
 from dualpix.cli.command import main
+from dualpix.display.projector import shown_levels
+from dualpix.display.spec import open_projector
 from dualpix.errors import DualpixError
 from dualpix.io.acquisition_file import read_acquisition
 from dualpix.io.acquisition_writer import AcquisitionWriter
@@ -19,6 +21,7 @@ from dualpix.reconstruction.transport.validation import validate
 
 GRID = (16, 16)
 CAMERA = "camera://sim?scene=card&camera=24x24"
+GAMMA_SPEC = "offscreen?gamma=2.2&black=0.1&white=0.9"
 
 
 def _pattern_folder(folder):
@@ -33,10 +36,10 @@ def _pattern_folder(folder):
     return folder
 
 
-def _scan(out, extra=()):
-    argv = ["scan", "transport", "--camera", CAMERA, "--size", "16", "--patterns", "160"]
-    argv += ["--validation", "4", "--out", str(out), "--quiet", *extra]
-    return main(argv)
+def _scan_argv(out, *extra, patterns=8) -> list[str]:
+    """A small transport scan of the card (16x16 grid, 24x24 camera)."""
+    argv = ["scan", "transport", "--camera", CAMERA, "--size", "16", "--patterns", str(patterns)]
+    return [*argv, "--out", str(out), "--quiet", *extra]
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +48,8 @@ def scan(tmp_path_factory):
     folder = tmp_path_factory.mktemp("scan")
     patterns = _pattern_folder(folder / "patterns")
     out = folder / "scan.h5"
-    assert _scan(out, extra=["--validation-patterns", str(patterns)]) == 0
+    held_out = ["--validation", "4", "--validation-patterns", str(patterns)]
+    assert main(_scan_argv(out, *held_out, patterns=160)) == 0
     return out
 
 
@@ -186,23 +190,7 @@ def test_bad_pattern_folders_are_refused_before_anything_is_measured(
     folder.mkdir()
     make(folder)
     out = tmp_path / "scan.h5"
-    err = _refused(
-        [
-            "scan",
-            "transport",
-            "--camera",
-            CAMERA,
-            "--size",
-            "16",
-            "--patterns",
-            "8",
-            "--out",
-            str(out),
-            "--validation-patterns",
-            str(folder),
-        ],
-        capsys,
-    )
+    err = _refused(_scan_argv(out, "--validation-patterns", str(folder)), capsys)
     assert expected in err and not out.exists()
 
 
@@ -258,29 +246,51 @@ def test_damaged_structured_datasets_are_one_line_errors(tmp_path, change, expec
         read_acquisition(path)
     message = str(error.value)
     assert expected in message and "\n" not in message
+    if "NaN or infinite" not in expected:  # resuming takes a row it cannot read as unmeasured
+        with pytest.raises(DualpixError, match="validation/structured") as error:
+            AcquisitionWriter.reopen(path)
+        assert "\n" not in str(error.value)
 
 
 def test_a_scan_without_held_out_patterns_is_refused_by_validate(tmp_path, capsys):
     out = tmp_path / "bare.h5"
-    assert (
-        main(
-            [
-                "scan",
-                "transport",
-                "--camera",
-                CAMERA,
-                "--size",
-                "16",
-                "--patterns",
-                "8",
-                "--out",
-                str(out),
-                "--quiet",
-            ]
-        )
-        == 0
-    )
+    assert main(_scan_argv(out)) == 0
     transport = tmp_path / "t.npz"
     _transport(np.zeros((24 * 24, 256), np.float32), (24, 24)).save(transport)
     err = _refused(["validate", str(transport), str(out)], capsys)
     assert "--validation-patterns DIR" in err
+
+
+def test_grey_levels_are_shown_linearly_as_8_bit_codes():
+    levels = np.linspace(0, 1, GRID[0] * GRID[1], dtype=np.float32).reshape(GRID)
+    shown = shown_levels(levels)
+    np.testing.assert_array_equal(shown * 255, np.round(levels * 255))
+    # exact without gamma; with it the frame buffer's 8-bit encoding leaves up to half a code
+    cases = (("offscreen", 1.0, 0, 1, 1e-6), (GAMMA_SPEC, 2.2, 0.1, 0.9, 0.01))
+    for spec, gamma, black, white, tolerance in cases:
+        with open_projector(spec) as projector:
+            placement = projector.place(GRID)
+            projector.show(levels)
+            light = placement.cell_means(projector.read_frame()) ** gamma  # as a display shows
+            np.testing.assert_allclose(light, black + (white - black) * shown, atol=tolerance)
+    with open_projector("offscreen") as projector:
+        placement = projector.place(GRID)
+        binary = (levels > 0.5).astype(np.uint8)
+        projector.show(binary)  # a 0/1 grid is shown as before
+        np.testing.assert_array_equal(projector.read_frame(), placement.upscale(binary))
+
+
+def test_structured_patterns_alone_validate_but_draw_no_figure(tmp_path, capsys):
+    camera = (5, 6)
+    truth = np.random.default_rng(3).random((30, GRID[0] * GRID[1])).astype(np.float32)
+    scan, transport = tmp_path / "known.h5", tmp_path / "t.npz"
+    _known_scan(scan, truth, camera)
+    _transport(truth * 1.1, camera).save(transport)
+    assert main(["validate", str(transport), str(scan)]) == 0
+    out = capsys.readouterr().out
+    assert "held-out patterns" not in out and "3 structured patterns" in out
+    assert "  b: relative error 10.00 %" in out and "flood: relative error 10.00 %" in out
+    err = _refused(
+        ["validate", str(transport), str(scan), "--figure", str(tmp_path / "f.png")], capsys
+    )
+    assert "--figure shows held-out random patterns" in err

@@ -453,6 +453,8 @@ class AcquisitionWriter:
         self._failed = _reason(error)
         safe = self._main.completed
         held = f" and {self._validation.completed} held-out" if self._validation else ""
+        if getattr(self, "_structured", None) is not None:
+            held += f" and {self._structured.completed} structured"
         self._abandon()
         raise DualpixError(
             f"{self.path}: writing failed ({self._failed}) after {safe}{held} patterns, which "
