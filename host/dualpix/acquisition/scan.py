@@ -257,8 +257,8 @@ def _scan(mode, plan, url, projector_spec, out: Path, options: ScanOptions) -> S
     Dark and flood readings come first; then each pattern's positive and negative halves,
     then the held-out validation patterns (further rows of the same pattern set), then any
     structured validation patterns, one image each. Ctrl-C stops after the current pattern
-    with everything measured so far on disk, and ``resume`` goes on from there. An existing file is never replaced unless ``overwrite`` says so: it may hold a
-    scan.
+    with everything measured so far on disk, and ``resume`` goes on from there. An existing
+    file is never replaced unless ``overwrite`` says so: it may hold a scan.
     """
     setup = _setup(mode, plan, url, projector_spec, out, options)
     options = dataclasses.replace(options, repeats=int(setup.repeats), wait=float(setup.wait))
