@@ -68,8 +68,10 @@ class ScanLoop:
                 writer.packed_patterns(validation=True),
             ),
         ]
-        total = writer.count + writer.validation_count
-        started, first_index = time.perf_counter(), writer.completed + writer.validation_completed
+        structured_first = writer.count + writer.validation_count
+        total = structured_first + writer.structured_count
+        started = time.perf_counter()
+        first_index = writer.completed + writer.validation_completed + writer.structured_completed
 
         def done(index: int) -> None:
             rate = (index + 1 - first_index) / (time.perf_counter() - started)
@@ -81,6 +83,16 @@ class ScanLoop:
                 for record, first, start, packed in work:
                     patterns = enumerate(_rows(packed, start, self.pixels), start=first + start)
                     scan(record, patterns, stop, bar, done)
+                # structured validation patterns last: one frame of grey levels each, read as
+                # pattern k+V+i's positive half (which keys a simulator's noise and names a
+                # folder camera's file)
+                for offset in range(writer.structured_completed, writer.structured_count):
+                    if stop.requested:
+                        break
+                    index = structured_first + offset
+                    levels = writer.structured_levels(offset)
+                    writer.append_structured(self._measure(levels, index, "positive"))
+                    done(index)
             except KeyboardInterrupt:
                 stop.requested = True
         self.report.interrupted = stop.requested
