@@ -43,6 +43,9 @@ RETRIES = 60
 PATIENT = f"{SETTINGS}&timeout_ms=500&retries={RETRIES}"
 """Connecting at enumeration: HELLO is tried for 30 s, until the firmware has booted (2 to 8 s
 after launch here, more on a loaded machine)."""
+PLANES = "offscreen?bitplanes=5&clock=40"
+"""A DLP's 5 planes per 40 Hz frame: 5 ms planes in the chip's time (an odd count splits
+patterns between frames)."""
 WAIT_S = 90.0
 PICO_CODES = 4096
 ADS_CODES = 32768
@@ -168,6 +171,29 @@ def test_triggered_stream_measures_each_frame_at_its_sync_pulse(picos, tmp_path,
         got = _codes_to_virtual(_read(tmp_path / "triggered.h5", name), step)
         want = _read(reference, name)
         np.testing.assert_allclose(got, want, rtol=0, atol=(step * 16 + step) / 2, err_msg=name)
+
+
+def test_a_bitplane_scan_reads_each_plane_at_its_trigger_as_the_virtual_board_does(
+    picos, tmp_path, virtual
+):
+    step = virtual[1]  # the virtual board's ADC step, planes or not
+    model, seed = make_model("off", 0)
+    triggered = f"{SETTINGS}&trigger=rising"
+    with VirtualBoard(SCENE, model, seed) as board:
+        url = f"serial://{board.path}?{triggered}"
+        scan_single_pixel(PLAN, url, PLANES, tmp_path / "virtual.h5", progress=False)
+    pico = picos()
+    url = f"serial://{pico.path}?{triggered}&timeout_ms=2000&retries=30"
+    summary = scan_single_pixel(PLAN, url, PLANES, tmp_path / "pico.h5", progress=False)
+    assert summary.measured == PLAN.count
+    attrs = read_acquisition(tmp_path / "pico.h5").attrs
+    assert (attrs["projector_mode"], attrs["bitplanes"]) == ("bitplanes", 5)
+    for name in DATASETS:
+        got = _codes_to_virtual(_read(tmp_path / "pico.h5", name), step)
+        want = _read(tmp_path / "virtual.h5", name)
+        # a reading lost or taken at another plane's edge would be another pattern's value
+        np.testing.assert_allclose(got, want, rtol=0, atol=(step * 16 + step) / 2, err_msg=name)
+    assert np.ptp(_read(tmp_path / "pico.h5", "positive")) > 100
 
 
 def _wait(condition, what):

@@ -10,16 +10,24 @@ a world, as the virtual board (``dualpix_sim.board``) does for the firmware unde
   on the virtual screen, full scale at ADC_VREF (3.3 V), resolved to 2**-32 of it. The chip's
   ADC0 and the emulated ADS1115 on I2C0 convert it, each with its own range and bits. A new
   frame is converted before any host byte that follows it reaches the chip, so a MEASURE sent
-  after ``show`` sees that frame. Noise is keyed by (seed, frame number);
-- each frame the host publishes is one pulse on GP22 (the frame sync), after its voltage;
+  after ``show`` sees that frame. Noise is keyed by (seed, frame number), a plane's by (seed,
+  its edge since launch);
+- each frame the host publishes is one pulse on GP22 (the frame sync), after its voltage. On a
+  bit-plane screen GP22 is a DLP's per-pattern trigger instead: each packed frame's planes play
+  in the chip's own time, one plane period apart after those already playing, each plane's
+  voltage (the photodiode's reading of that plane) set just before its pulse, as the virtual
+  board's ``ScreenTrigger`` does in the board's time. Frames replaced before they were seen
+  still pulse, all their edges at once with no voltage of their own (the firmware reports
+  them missed);
 - GP14 is held high, or low for safe mode (``safe``);
 - a fault: ``hang_adc=N`` makes the N-th ADC conversion never finish, so the firmware hangs
   and its watchdog resets the chip.
 
 Messages on the harness's stdin and stdout: one type byte, a uint32 length (little-endian) and
 the payload. To the chip: ``U`` bytes from the host, ``V`` the voltage (float64), ``T`` a pulse
-count (uint32). From it: ``E`` USB enumerated, ``U`` bytes to the host, ``R`` a watchdog reset
-(a fresh chip boots from the same flash).
+count (uint32), ``P`` a packed frame's planes (float64 plane period in µs, uint32 edges of
+unseen frames, then one float64 voltage per plane). From it: ``E`` USB enumerated, ``U`` bytes
+to the host, ``R`` a watchdog reset (a fresh chip boots from the same flash).
 """
 
 import collections
@@ -130,6 +138,8 @@ class EmulatedPico(ServesFromThread):
         self._inbox = bytearray()
         self._out = bytearray()
         self._frame: int | None = None
+        self._planes_played = 0
+        """plane edges sent to the chip: the noise of each plane is keyed by its edge"""
         self._init_serving()
         self._log_thread: threading.Thread | None = None
 
@@ -290,18 +300,46 @@ class EmulatedPico(ServesFromThread):
             self._send(b"U", data)
 
     def _watch_screen(self) -> None:
-        """A newly shown frame: its voltage, then its sync pulses."""
+        """A newly shown frame: its voltage, then its sync pulses (its planes, on a bit-plane
+        screen)."""
         if self.amplifier.refresh():
             self._frame = None
         shown = self.reader.frame_number()
         if shown is None or shown == self._frame:
             return
+        if self.amplifier.planes:
+            self._play_planes(shown)
+            return
         self.amplifier.begin(shown, P.HALF_NONE)
-        volts = self.amplifier.read() / (1 << AMPLIFIER_BITS) * ADC_VREF
-        self._send(b"V", struct.pack("<d", volts))
+        self._send(b"V", struct.pack("<d", self._volts()))
         if self._frame is not None and shown > self._frame:
             self._send(b"T", struct.pack("<I", shown - self._frame))
         self._frame = shown
+
+    def _play_planes(self, shown: int) -> None:
+        """Send a packed frame's plane voltages for the chip to play; the frame on the screen
+        when it appeared is no new one (no trigger), and one the host was still writing is
+        taken at the next poll."""
+        if self._frame is None:
+            self._frame = shown
+            return
+        planes = self.amplifier.planes
+        unseen = max(shown - self._frame - 1, 0) * planes
+        first = self._planes_played + unseen
+        if self.amplifier.latch_planes(first) != shown:
+            return
+        volts = []
+        for edge in range(first, first + planes):
+            self.amplifier.begin(edge, P.HALF_NONE)
+            volts.append(self._volts())
+        period_us = 1e6 / (self.reader.geometry.rate * planes)
+        self._send(b"P", struct.pack(f"<dI{planes}d", period_us, unseen, *volts))
+        self._planes_played = first + planes
+        self._frame = shown
+
+    def _volts(self) -> float:
+        """The amplifier's output for the reading ``begin`` took."""
+        return self.amplifier.read() / (1 << AMPLIFIER_BITS) * ADC_VREF
 
     def _send(self, kind: bytes, payload: bytes) -> None:
         message = _MESSAGE.pack(kind, len(payload)) + payload

@@ -6,8 +6,11 @@
 //   otherwise answer every read at once with zero bytes and keep the CPU busy with them;
 // - ADC0 (GP26) and an ADS1115 at 0x48 on I2C0 both convert one analog voltage, the simulated
 //   photodiode amplifier's output, each with its own reference and resolution;
-// - GP22 gets the frame-sync pulses; GP14 is driven high (normal) or low (safe mode), since
-//   rp2040js models no pull-ups;
+// - GP22 gets the frame-sync pulses; on a bit-plane screen, a DLP's per-pattern trigger: each
+//   plane of a packed frame is a clock alarm in the chip's simulated time, one plane period
+//   after the last, that sets the ADC to that plane's voltage and pulses GP22 (the emulator
+//   runs slower than real time, so the planes' timing must be the chip's own, not Node's);
+// - GP14 is driven high (normal) or low (safe mode), since rp2040js models no pull-ups;
 // - the watchdog only calls a hook in rp2040js, at the same instant again and again: the hook
 //   stops it, and a fresh chip boots from the same flash, as a real reset would.
 import { readFileSync } from 'node:fs';
@@ -39,6 +42,7 @@ let volts = 0;
 let chip = null;
 let clock = null; // the chip's simulation clock
 let resetting = false; // the watchdog fired: boot a fresh chip after this slice
+let planesFreeAt = 0; // the chip's nanos when the next packed frame's first plane may start
 let outQueue = [];
 let heldRead = null;
 
@@ -101,11 +105,9 @@ function receive(type, payload) {
     volts = payload.readDoubleLE(0);
     if (chip) setAdc(chip);
   } else if (type === 'T') {
-    const pulses = payload.readUInt32LE(0);
-    for (let i = 0; i < pulses && chip; i++) {
-      chip.gpio[TRIGGER_PIN].setInputValue(true);
-      chip.gpio[TRIGGER_PIN].setInputValue(false);
-    }
+    if (chip) pulse(chip, payload.readUInt32LE(0));
+  } else if (type === 'P') {
+    if (chip) playPlanes(payload);
   } else if (type === 'Q') {
     process.exit(0);
   }
@@ -116,6 +118,42 @@ function receive(type, payload) {
 function setAdc(mcu) {
   const code = Math.round((volts / ADC_VREF) * ADC_CODES);
   mcu.adc.channelValues[0] = Math.min(Math.max(code, 0), ADC_CODES - 1);
+}
+
+function pulse(mcu, count) {
+  for (let i = 0; i < count; i++) {
+    mcu.gpio[TRIGGER_PIN].setInputValue(true);
+    mcu.gpio[TRIGGER_PIN].setInputValue(false);
+  }
+}
+
+function playPlanes(payload) {
+  // float64 plane period (us), uint32 edges of frames never seen, a float64 voltage per plane.
+  // The planes follow those still to play; the unseen frames' edges come at once before them.
+  const period = payload.readDoubleLE(0) * 1000;
+  const unseen = payload.readUInt32LE(8);
+  const planeVolts = [];
+  for (let at = 12; at + 8 <= payload.length; at += 8) planeVolts.push(payload.readDoubleLE(at));
+  const mcu = chip;
+  const at = (nanos, action) => {
+    const alarm = clock.createAlarm(() => {
+      if (chip === mcu) action(); // a reset since: that chip is gone
+    });
+    alarm.schedule(Math.max(nanos - clock.nanos, 0));
+  };
+  let start = Math.max(clock.nanos, planesFreeAt);
+  if (unseen) {
+    at(start, () => pulse(mcu, unseen));
+    start += period;
+  }
+  planeVolts.forEach((value, plane) => {
+    at(start + plane * period, () => {
+      volts = value;
+      setAdc(mcu);
+      pulse(mcu, 1);
+    });
+  });
+  planesFreeAt = start + planeVolts.length * period;
 }
 
 function answerRead(usb, endpoint, size) {
@@ -216,6 +254,7 @@ function boot() {
   outQueue = [];
   chip = mcu;
   clock = simulator.clock;
+  planesFreeAt = 0;
   resetting = false;
 }
 
