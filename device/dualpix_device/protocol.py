@@ -19,6 +19,11 @@ try:  # CPython has a C implementation of this very CRC; MicroPython uses the ta
 except ImportError:
     _crc_hqx = None
 
+try:
+    import micropython
+except ImportError:
+    micropython = None
+
 VERSION = 1
 """Protocol version carried in every frame; a receiver rejects frames of any other version."""
 
@@ -165,6 +170,10 @@ class Schema:
         self.limits = tuple(_LIMITS[c] for c in fmt[1:])
         self.body_format = HEADER_FORMAT + fmt[1:]
         """Header and fixed payload in one ``struct`` call."""
+        self.batch_formats = None
+        if values is not None:
+            self.batch_formats = tuple(self.body_format + "I" * n for n in range(BATCH_MAX + 1))
+            """The body format with n readings, for n = 0..BATCH_MAX."""
 
 
 _LIMITS = {"B": 0xFF, "H": 0xFFFF, "I": 0xFFFFFFFF}
@@ -282,10 +291,62 @@ def crc16_table(data, crc=0xFFFF):
     return crc
 
 
+_VIPER_SOURCE = """
+@micropython.viper
+def crc16(data, n: int, crc: int) -> int:
+    buf = ptr8(data)
+    table = ptr8(CRC_BYTES)
+    i = 0
+    while i < n:
+        at = 2 * (((crc >> 8) ^ int(buf[i])) & 0xFF)
+        crc = ((crc << 8) & 0xFFFF) ^ ((int(table[at]) << 8) | int(table[at + 1]))
+        i += 1
+    return crc
+
+@micropython.viper
+def stuff(frame, end: int):
+    buf = ptr8(frame)
+    code_at = 0
+    i = 1
+    while i < end:
+        if int(buf[i]) == 0:
+            buf[code_at] = i - code_at
+            code_at = i
+        i += 1
+    buf[code_at] = end - code_at
+"""
+"""The CRC and COBS loops as viper (machine code, ~100 times faster than bytecode on a Pico),
+compiled by the board itself at import: mpy-cross would need the target's ``-march`` for them,
+and CPython has no viper. Ports without a native emitter keep the Python loops."""
+
+
+def _compile_viper():
+    """The viper functions by name, or {} where this interpreter cannot compile them."""
+    if micropython is None or _crc_hqx is not None:
+        return {}
+    table = bytearray()
+    for entry in _CRC_TABLE:
+        table.append(entry >> 8)
+        table.append(entry & 0xFF)
+    space = {"CRC_BYTES": table}
+    try:
+        exec(_VIPER_SOURCE, space)
+    except Exception:  # a port built without the native emitter
+        return {}
+    return space
+
+
+_VIPER = _compile_viper()
+_crc16_viper = _VIPER.get("crc16")
+_stuff_viper = _VIPER.get("stuff")
+
+
 def crc16(data, crc=0xFFFF):
     """CRC-16/CCITT-FALSE of ``data``; pass a previous result as ``crc`` to continue it."""
     if _crc_hqx is not None:
         return _crc_hqx(data, crc)
+    if _crc16_viper is not None:
+        return _crc16_viper(data, len(data), crc)
     return crc16_table(data, crc)
 
 
@@ -346,8 +407,12 @@ def cobs_decode(data):
             i = end
 
 
-def pack_body(mtype, seq, fields=(), text=None, values=None):
-    """The unframed body: header, payload and CRC; ValueError when a value does not fit."""
+def _frame_buffer(mtype, seq, fields, text, values):
+    """A frame not yet stuffed: a free byte (COBS's first code), header, payload, CRC and a zero
+    (the delimiter); ValueError when a value does not fit. One ``struct.pack_into`` writes the
+    header, fields, text and readings at once: a per-value loop costs ~0.2 ms a value on a
+    Pico, more than a plane lasts. MicroPython's struct does not check ranges, so fields and
+    sequence are checked here, readings with one min and max."""
     sch = schema(mtype)
     if not isinstance(seq, int) or seq < 0 or seq >= SEQ_MODULO:
         raise ValueError(f"sequence number {seq!r} is outside 0..65535")
@@ -357,33 +422,74 @@ def pack_body(mtype, seq, fields=(), text=None, values=None):
     for value, limit, name in zip(fields, sch.limits, sch.fields):
         if not isinstance(value, int) or value < 0 or value > limit:
             raise ValueError(f"{sch.name}.{name} = {value!r} is outside 0..{limit}")
-    body = bytearray(struct.pack(sch.body_format, VERSION, sch.type, seq, *fields))
+    fmt = sch.body_format
+    args = (VERSION, sch.type, seq) + fields
+    size = HEADER_SIZE + sch.size
     if sch.text is not None:
         raw = (text or "").encode("utf-8")
-        if len(body) - HEADER_SIZE + len(raw) > MAX_PAYLOAD:
+        if sch.size + len(raw) > MAX_PAYLOAD:
             raise ValueError(f"{sch.name}.{sch.text} is {len(raw)} bytes, too long")
-        body.extend(raw)
+        fmt += str(len(raw)) + "s"
+        args += (raw,)
+        size += len(raw)
     elif text:
         raise ValueError(f"{sch.name} has no text field")
     if sch.values is not None:
         values = values or ()
-        if len(values) > BATCH_MAX:
-            raise ValueError(f"{sch.name} holds at most {BATCH_MAX} values, got {len(values)}")
-        for value in values:
-            if not isinstance(value, int) or value < 0 or value > 0xFFFFFFFF:
-                raise ValueError(f"{sch.name} value {value!r} is outside 0..4294967295")
-            body.extend(struct.pack("<I", value))
+        count = len(values)
+        if count > BATCH_MAX:
+            raise ValueError(f"{sch.name} holds at most {BATCH_MAX} values, got {count}")
+        if count:
+            try:
+                low = min(values)
+                high = max(values)
+            except TypeError:  # readings of types that do not compare: not all ints
+                low = high = None
+            if not isinstance(low, int) or low < 0 or not isinstance(high, int) or high > _U32:
+                raise ValueError(f"{sch.name} values {low!r}..{high!r} are outside 0..{_U32}")
+            fmt = sch.batch_formats[count]
+            args += tuple(values)
+            size += 4 * count
     elif values:
         raise ValueError(f"{sch.name} has no values")
-    crc = crc16(body)
-    body.append(crc >> 8)
-    body.append(crc & 0xFF)
-    return bytes(body)
+    frame = bytearray(size + CRC_SIZE + 2)
+    try:
+        struct.pack_into(fmt, frame, 1, *args)
+    except Exception as error:  # a reading that is not an int (min and max were)
+        raise ValueError(f"{sch.name}: {error}") from None
+    crc = crc16(memoryview(frame)[1 : size + 1])
+    frame[size + 1] = crc >> 8
+    frame[size + 2] = crc & 0xFF
+    return frame
+
+
+_U32 = 0xFFFFFFFF
+
+
+def pack_body(mtype, seq, fields=(), text=None, values=None):
+    """The unframed body: header, payload and CRC; ValueError when a value does not fit."""
+    return bytes(_frame_buffer(mtype, seq, fields, text, values)[1:-1])
 
 
 def encode(mtype, seq, fields=(), text=None, values=None):
     """One wire frame, delimiter included: ``COBS(body) 0x00``."""
-    return cobs_encode(pack_body(mtype, seq, fields, text, values)) + b"\x00"
+    frame = _frame_buffer(mtype, seq, fields, text, values)
+    _stuff(frame, len(frame) - 1)
+    return bytes(frame)
+
+
+def _stuff(frame, end):
+    """COBS in place for a body of at most MAX_BODY bytes at ``frame[1:end]`` with ``frame[0]``
+    free and ``frame[end]`` zero: each zero, and the free byte, becomes the distance to the next
+    zero (no block is longer than 254 bytes, so none needs splitting)."""
+    if _stuff_viper is not None:
+        _stuff_viper(frame, end)
+        return
+    code_at = 0
+    while code_at < end:
+        zero = frame.find(b"\x00", code_at + 1)
+        frame[code_at] = zero - code_at
+        code_at = zero
 
 
 def encode_values(mtype, seq, named, text=None, values=None):

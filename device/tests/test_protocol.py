@@ -142,6 +142,31 @@ def test_encode_checks_field_count_and_text():
     raises(ValueError, P.encode, P.PING, 0, ("1",))
 
 
+def test_batch_readings_are_checked_without_a_loop():
+    fields = (0, 1, 0, 4, 0, 0, 0)
+    raises(ValueError, P.encode, P.STREAM_BATCH, 0, fields, None, [1, -1, 2])
+    raises(ValueError, P.encode, P.STREAM_BATCH, 0, fields, None, [1, 2**32, 2])
+    raises(ValueError, P.encode, P.STREAM_BATCH, 0, fields, None, [1, "2", 3])
+
+
+def test_stuffing_in_place_equals_cobs_of_the_body():
+    """encode stuffs its frame in place (viper where the port has it): the same bytes as the
+    general COBS of the body, for bodies without zeros, full of them, and the longest."""
+    fields = (7, 1, 2, 4, 100, 200, 5)
+    cases = [
+        (P.STREAM_BATCH, fields, None, [0] * P.BATCH_MAX),
+        (P.STREAM_BATCH, fields, None, [0x01010101] * P.BATCH_MAX),
+        (P.STREAM_BATCH, (0,) * 7, None, [0, 1, 0x100, 0x10000, 0x1000000, 2**32 - 1]),
+        (P.INFO, (1,) * 7, "y" * (P.MAX_PAYLOAD - 10), None),
+        (P.ERROR, (1, 2), "", None),
+    ]
+    for mtype, named, text, values in cases:
+        for seq in (0, 0x0101, 0xFFFF):
+            body = P.pack_body(mtype, seq, named, text, values)
+            want = P.cobs_encode(body) + b"\x00"
+            eq(P.encode(mtype, seq, named, text, values), want, P.schema(mtype).name)
+
+
 def test_decoder_counts_and_recovers_from_garbage():
     decoder = P.Decoder()
     garbage = bytes((i * 37 + 11) % 256 for i in range(2000))
