@@ -194,8 +194,8 @@ class Firmware:
         Returns True when it did anything, so a driver knows when it may sleep.
         """
         self._feed()
-        self.now_us()
         busy = False
+        self.now_us()
         if not self._pending:
             try:
                 data = self._link.read(READ_CHUNK)
@@ -212,17 +212,21 @@ class Firmware:
                 self._handle(item)
             except Exception as error:  # the loop must survive anything a request does
                 self._report(getattr(item, "seq", None), getattr(item, "type", 0), error)
-        if self.streaming:
-            try:
-                if self._stream_step():
-                    busy = True
-            except Exception as error:
-                self._report(None, P.STREAM_DATA, error)
-                try:
-                    self._stop_stream()
-                except Exception:
-                    self.streaming = False
+        if self.streaming and self._stream_safely():
+            busy = True
         return busy
+
+    def _stream_safely(self):
+        """One stream point; an exception stops the stream with ERROR(internal)."""
+        try:
+            return self._stream_step()
+        except Exception as error:
+            self._report(None, P.STREAM_DATA, error)
+            try:
+                self._stop_stream()
+            except Exception:
+                self.streaming = False
+        return False
 
     def _report(self, seq, about, error):
         """ERROR(internal) for an exception; if even that fails (a dead link), drop it."""
@@ -389,9 +393,18 @@ class Firmware:
         Returns (flags, sum, samples, t_start_us, t_end_us); saturated when any reading reaches
         the ADC's saturation code.
         """
+        flags, total, start, end = self._sample(tag, half)
+        t_start = self._stamp(start)
+        return flags, total, self.config.samples, t_start, self._stamp(end)
+
+    def _sample(self, tag, half, whole=True):
+        """The integration itself: (flags, sum, first tick, last tick), no time stamps (each
+        costs ~60 us on a Pico, where ticks past 2**30 are long integers). ``whole`` waits out
+        the window after the last sample; a plane reading does not, as the next edge paces it."""
         cfg = self.config
         clock = self._clock
-        adc = self._adc
+        ticks_us = clock.ticks_us
+        read = self._adc.read
         top = self.adc_max
         saturation = self.saturation
         samples = cfg.samples
@@ -400,14 +413,13 @@ class Firmware:
         flags = 0 if self.configured else P.FLAG_UNCONFIGURED
         if self._begin is not None:
             self._begin(tag, half)
-        start = clock.ticks_us()
-        t_start = self._stamp(start)
+        start = ticks_us()
         for i in range(samples):
             if interval and i:
-                left = i * interval - clock.ticks_diff(clock.ticks_us(), start)
+                left = i * interval - clock.ticks_diff(ticks_us(), start)
                 if left > 0:
                     clock.sleep_us(left)
-            value = adc.read()
+            value = read()
             if value >= saturation:
                 flags |= P.FLAG_SATURATED
                 if value > top:
@@ -417,13 +429,12 @@ class Firmware:
             total += value
             if i % FEED_EVERY == FEED_EVERY - 1:
                 self._feed()
-        if interval:  # the window is the whole integration time, not just the last sample
-            left = cfg.integration_us - clock.ticks_diff(clock.ticks_us(), start)
+        if interval and whole:  # the window is the whole integration time, not the last sample
+            left = cfg.integration_us - clock.ticks_diff(ticks_us(), start)
             if left > 0:
                 clock.sleep_us(left)
-        t_end = self._stamp(clock.ticks_us())
         self.measurements += 1
-        return flags, total, samples, t_start, t_end
+        return flags, total, start, ticks_us()
 
     def _stop_stream(self):
         """Stop streaming and disarm; a partial batch is dropped (the host has stopped
@@ -439,46 +450,45 @@ class Firmware:
         self._batch_first = 0
         self._batch_flags = 0
         self._batch_saturated = 0
-        self._batch_samples = 0
-        self._batch_t_first = 0
-        self._batch_t_last = 0
+        self._batch_first_tick = 0
         self._batch_tick = 0
 
     def _batch_step(self):
         """Take at most one plane reading: at the newest trigger edge. An edge whose plane was
-        already over when the loop came to it (a later edge had come) is missed: the held
-        readings go out first, so a batch holds consecutive edges, and the next one says
-        FLAG_OVERRUN with its ``first`` showing how many were missed."""
-        clock = self._clock
+        already over when the loop came to it (a later edge had come), or came while its
+        reading ran (the window reached into the next plane), is missed: the held readings go
+        out first, so a batch holds consecutive edges, and the next one says FLAG_OVERRUN with
+        its ``first`` showing how many were missed."""
         if self._poll_trigger is not None:
             self._poll_trigger()
         edges = self._edges
-        tick = self._edge_tick
         if edges == self._edges_seen:
-            if self._values and clock.ticks_diff(clock.ticks_us(), self._batch_tick) > (
+            if self._values and self._clock.ticks_diff(self._clock.ticks_us(), self._batch_tick) > (
                 BATCH_FLUSH_US
             ):
                 self._send_batch()
             return False
+        tick = self._edge_tick
         flags = P.FLAG_TRIGGERED
         if edges - self._edges_seen > 1:
             flags |= P.FLAG_OVERRUN
             self._send_batch()
         self._edges_seen = edges
-        index = (edges - 1) & TICK_MASK
         self._wait_until(tick, self.config.settle_us)
-        more, value, count, _, _ = self._integrate(index, P.HALF_NONE)
-        t_edge = self._stamp(tick)
+        index = (edges - 1) & TICK_MASK
+        more, value, _, _ = self._sample(index, P.HALF_NONE, False)
+        if self._edges != edges:  # the next plane began before the last sample: not this one's
+            self._edges_seen = edges - 1  # as if never reached: the next batch says OVERRUN
+            self._send_batch()
+            return True
         if not self._values:
             self._batch_first = index
             self._batch_flags = flags
-            self._batch_t_first = t_edge
+            self._batch_first_tick = tick
         self._batch_flags |= more
         if more & P.FLAG_SATURATED:
             self._batch_saturated |= 1 << len(self._values)
         self._values.append(value)
-        self._batch_samples = count
-        self._batch_t_last = t_edge
         self._batch_tick = tick
         if len(self._values) >= self._per_batch:
             self._send_batch()
@@ -491,9 +501,9 @@ class Firmware:
             self._batch_first,
             self._stream_id,
             self._batch_flags,
-            self._batch_samples,
-            self._batch_t_first,
-            self._batch_t_last,
+            self.config.samples,
+            self._stamp(self._batch_first_tick),
+            self._stamp(self._batch_tick),
             self._batch_saturated,
         )
         values = self._values

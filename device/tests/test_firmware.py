@@ -593,6 +593,30 @@ def test_a_plane_whose_edge_was_overtaken_is_missed_and_the_batch_cut():
     eq(batches[1].value("flags") & P.FLAG_OVERRUN, P.FLAG_OVERRUN, "the gap is flagged")
 
 
+def test_a_reading_that_the_next_edge_overlapped_is_missed_not_kept():
+    board = _plane_board()
+    board.one(P.BATCH_START, 2, (4, 1))
+    _planes(board, 2)
+    pending = [True]
+
+    def next_plane_mid_reading(t):
+        if pending:
+            pending.pop()
+            board.trigger.fire()  # the window reaches into the next plane: another's light
+        return 7
+
+    board.adc.source = next_plane_mid_reading
+    board.clock.advance(700 - board.clock.t % 700)
+    board.trigger.fire()
+    board.fw.step()
+    board.adc.source = lambda t: 7
+    board.fw.step()  # the overlapping plane is still on: its reading is taken
+    batches = board.link.replies() + _planes(board, 3)
+    eq([(m.value("first"), len(m.values)) for m in batches], [(0, 2), (3, 4)])
+    eq(batches[1].value("flags") & P.FLAG_OVERRUN, P.FLAG_OVERRUN, "the gap is flagged")
+    eq(batches[1].values, (35,) * 4)
+
+
 def test_a_partial_batch_goes_out_once_the_edges_stop():
     board = _plane_board()
     board.one(P.BATCH_START, 2, (24, 1))
