@@ -46,6 +46,9 @@ after launch here, more on a loaded machine)."""
 PLANES = "offscreen?bitplanes=5&clock=40"
 """A DLP's 5 planes per 40 Hz frame: 5 ms planes in the chip's time (an odd count splits
 patterns between frames)."""
+CHECKLIST_PLANES = "offscreen?bitplanes=8&clock=60"
+CHECKLIST_SETTINGS = "settle_us=130&integration_us=500&samples=8"
+"""The first bit-plane scan of docs/hardware.md: 2.1 ms planes, the window inside each."""
 WAIT_S = 90.0
 PICO_CODES = 4096
 ADS_CODES = 32768
@@ -173,21 +176,27 @@ def test_triggered_stream_measures_each_frame_at_its_sync_pulse(picos, tmp_path,
         np.testing.assert_allclose(got, want, rtol=0, atol=(step * 16 + step) / 2, err_msg=name)
 
 
+@pytest.mark.parametrize(
+    ("projector", "settings"),
+    [(PLANES, SETTINGS), (CHECKLIST_PLANES, CHECKLIST_SETTINGS)],
+    ids=["5-at-40Hz", "checklist-8-at-60Hz"],
+)
 def test_a_bitplane_scan_reads_each_plane_at_its_trigger_as_the_virtual_board_does(
-    picos, tmp_path, virtual
+    picos, tmp_path, virtual, projector, settings
 ):
     step = virtual[1]  # the virtual board's ADC step, planes or not
     model, seed = make_model("off", 0)
-    triggered = f"{SETTINGS}&trigger=rising"
+    triggered = f"{settings}&trigger=rising"
     with VirtualBoard(SCENE, model, seed) as board:
         url = f"serial://{board.path}?{triggered}"
-        scan_single_pixel(PLAN, url, PLANES, tmp_path / "virtual.h5", progress=False)
+        scan_single_pixel(PLAN, url, projector, tmp_path / "virtual.h5", progress=False)
     pico = picos()
     url = f"serial://{pico.path}?{triggered}&timeout_ms=2000&retries=30"
-    summary = scan_single_pixel(PLAN, url, PLANES, tmp_path / "pico.h5", progress=False)
+    summary = scan_single_pixel(PLAN, url, projector, tmp_path / "pico.h5", progress=False)
     assert summary.measured == PLAN.count
     attrs = read_acquisition(tmp_path / "pico.h5").attrs
-    assert (attrs["projector_mode"], attrs["bitplanes"]) == ("bitplanes", 5)
+    planes = int(projector.split("bitplanes=")[1].split("&")[0])
+    assert (attrs["projector_mode"], attrs["bitplanes"]) == ("bitplanes", planes)
     for name in DATASETS:
         got = _codes_to_virtual(_read(tmp_path / "pico.h5", name), step)
         want = _read(tmp_path / "virtual.h5", name)
