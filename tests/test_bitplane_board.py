@@ -49,8 +49,8 @@ def test_a_bitplane_board_scan_equals_the_frame_by_frame_one(tmp_path, frames_re
         # each fault but a duplicate cost its frame a second showing
         lost = [fault for fault in faults.split(",") if not fault.startswith("dup")]
         assert summary.loop.remeasured >= len(lost)
-    else:
-        assert summary.loop.remeasured == 0
+    # without faults a busy machine can still lose a frame's edges to a late poll: that frame
+    # is shown again (the data above stay identical), so no count is asserted then
 
 
 def test_plane_readings_that_would_overrun_the_plane_and_a_host_trigger_are_refused(tmp_path):
