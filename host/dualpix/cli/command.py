@@ -728,17 +728,20 @@ def _reconstruct_transport(args, acquisition) -> dict:
     for transport in transports:
         pixels.update(transport.pixels_per_basis())
     shares = ", ".join(f"{name} {count}" for name, count in pixels.items())
+    with_global = sum(transport.global_pixels() for transport in transports)
     used, partial = _used_of(acquisition.completed, [acquisition])
     return {
         "summary": f"{used}, {len(transports)} channel(s), "
         f"{nonzeros} nonzeros, {settings.solver}/{settings.basis}"
-        + (f" (pixels: {shares})" if len(pixels) > 1 else ""),
+        + (f" (pixels: {shares})" if len(pixels) > 1 else "")
+        + (f", global light in {with_global} pixels" if settings.global_light else ""),
         "partial": partial,
         "out": [str(p) for p in paths],
         "patterns": acquisition.completed,
         "planned": acquisition.count,
         "nonzeros": nonzeros,
         "pixels_per_basis": dict(pixels),
+        "global_pixels": with_global,
     }
 
 

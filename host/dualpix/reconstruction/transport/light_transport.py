@@ -99,6 +99,12 @@ class LightTransport:
         counts = np.bincount(which[nonempty], minlength=len(names))
         return dict(zip(names, (int(count) for count in counts), strict=True))
 
+    def global_pixels(self) -> int:
+        """Camera pixels with a global part (a nonzero tent weight)."""
+        if self.global_weights is None:
+            return 0
+        return int(np.count_nonzero(np.any(self.global_weights != 0, axis=1)))
+
     def relight(self, pattern: np.ndarray) -> np.ndarray:
         """The camera image under projector light ``pattern`` (h, w) or (h*w,): T l."""
         cells = self._cells(pattern)
