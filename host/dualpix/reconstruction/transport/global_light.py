@@ -42,8 +42,8 @@ from dualpix.reconstruction.transport.block_solver import (
 )
 
 MAX_NODES = 9
-"""tent nodes per side of the pattern grid: 81 functions hold smooth light to well under 0.1 %
-of a relit image (measured: docs/performance.md, 'Global light')"""
+"""tent nodes per side of the pattern grid: with the true direct cells, 81 tents relit smooth
+light from everywhere to under 0.01 % (measured: docs/architecture.md, 'The global part')"""
 PATTERNS_PER_FUNCTION = 5
 """fewer nodes where a scan has fewer than this many patterns per coarse function"""
 FLOOD_FLOOR = 1e-4
@@ -68,10 +68,6 @@ class GlobalModel:
     """W: (m, n) float32, each row a tent over the pattern grid (row-major)"""
     seen: np.ndarray
     """(k + 1, m) float64: row 0 the flood row √k W 1, then A Wᵀ"""
-
-    @property
-    def flood_weight(self) -> float:
-        return float(np.sqrt(self.seen.shape[0] - 1))
 
 
 def node_count(side: int, patterns: int) -> int:

@@ -86,6 +86,8 @@ class TransportSettings:
             raise DualpixError(f"--workers {self.workers} must be at least 1")
         if self.workers is not None and self.scheduler is not None:
             raise DualpixError("give --workers (a local cluster) or --scheduler, not both")
+        if self.global_nodes is not None and self.global_nodes < 1:
+            raise DualpixError(f"--global-nodes {self.global_nodes} must be at least 1")
         for name in ("sparsity", "group_cap", "max_iterations", "block"):
             if getattr(self, name) < 1:
                 raise DualpixError(f"--{name.replace('_', '-')} must be at least 1")
