@@ -778,20 +778,28 @@ def serve_main(
     model, seed = make_model(noise, seed, bits)
     check_link_folder(link)
     board = VirtualBoard(scene, model, seed, link=link, faults=faults)
+
+    def run(parent: int) -> None:
+        announce_port("virtual board", board.open(), link, out or sys.stdout)
+        board.serve(parent=parent)
+
+    return serve_until_stopped(board, run)
+
+
+def serve_until_stopped(device, run) -> int:
+    """The life-cycle of a served device (the virtual board, the emulated Pico): it dies with
+    the process that started it, stops on SIGTERM or SIGINT (``device.request_stop()``) and is
+    closed however ``run(parent_pid)`` ends; 1 if the parent was gone before it began."""
     parent = os.getppid()
     die_with_parent()
-    if os.getppid() != parent:  # the parent was already gone before prctl took effect
-        board.close()
-        return 1
-    out = out or sys.stdout
     try:
-        path = board.open()
+        if os.getppid() != parent:  # the parent was already gone before prctl took effect
+            return 1
         for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, lambda *_: board.request_stop())
-        announce_port("virtual board", path, link, out)
-        board.serve(parent=parent)
+            signal.signal(sig, lambda *_: device.request_stop())
+        run(parent)
     finally:
-        board.close()
+        device.close()
     return 0
 
 

@@ -36,7 +36,6 @@ import json
 import os
 import select
 import shutil
-import signal
 import struct
 import subprocess
 import sys
@@ -54,11 +53,11 @@ from dualpix_sim.board import (
     announce_port,
     check_link_folder,
     close_pty,
-    die_with_parent,
     make_model,
     open_raw_pty,
     point_link,
     read_master,
+    serve_until_stopped,
     write_master,
 )
 from dualpix_sim.photodiode import PhotodiodeModel, SimUrlError
@@ -372,18 +371,13 @@ def serve_main(
     pico = EmulatedPico(
         uf2, scene, model, seed, screen=screen, link=link, safe=safe, hang_adc=hang_adc
     )
-    parent = os.getppid()
-    die_with_parent()
-    if os.getppid() != parent:  # the parent was already gone before prctl took effect
-        pico.close()
-        return 1
     out = out or sys.stdout
-    try:
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, lambda *_: pico.request_stop())
-        pico.serve(parent, lambda path: announce_port("emulated Pico", path, link, out))
-    finally:
-        pico.close()
+    status = serve_until_stopped(
+        pico,
+        lambda parent: pico.serve(
+            parent, lambda path: announce_port("emulated Pico", path, link, out)
+        ),
+    )
     if pico.exit_status is not None:
         raise SimUrlError(f"the emulated Pico stopped: {pico.last_log()}")
-    return 0
+    return status

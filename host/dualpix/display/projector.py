@@ -44,7 +44,7 @@ void main() {
     colour = vec4(vec3(pow(level, inverse_gamma)), 1.0);
 }
 """
-_PACKED_FRAGMENT = """
+PACKED_FRAGMENT = """
 #version 330
 uniform sampler2D frame;
 in vec2 uv;
@@ -54,7 +54,8 @@ void main() {
 }
 """
 """a packed frame: each cell's RGB bytes, packed by :func:`pack_planes`, copied to its pixels
-(a byte read as byte / 255 and written back rounded is the same byte)"""
+(a byte read as byte / 255 and written back rounded is the same byte); the window copies the
+frame onto the screen with it too, all 24 bits unchanged"""
 GREY_OPTIONS = ("black", "white", "gamma", "channel")
 """the options that make a 0/1 frame into light, meaningless for bit planes"""
 AUTO_CELL = 2
@@ -190,7 +191,7 @@ class Projector:
         self.bitplanes = settings.bitplanes
         """binary frames per packed video frame; 0: frame by frame"""
         if self.bitplanes:
-            self._quad = TexturedQuad(ctx, _PACKED_FRAGMENT)
+            self._quad = TexturedQuad(ctx, PACKED_FRAGMENT)
         else:
             self._quad = TexturedQuad(ctx, _FRAGMENT)
             self._quad.program["black"].value = settings.black

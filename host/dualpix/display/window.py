@@ -21,7 +21,7 @@ from dualpix.display.gl import (
     monitor_label,
     release_gl_window,
 )
-from dualpix.display.projector import CHANNELS, Projector, ProjectorSettings
+from dualpix.display.projector import CHANNELS, PACKED_FRAGMENT, Projector, ProjectorSettings
 from dualpix.errors import DualpixError
 
 _BLIT_FRAGMENT = """
@@ -34,16 +34,6 @@ void main() {
     colour = vec4(texture(frame, uv).r * channel, 1.0);
 }
 """
-_PACKED_BLIT_FRAGMENT = """
-#version 330
-uniform sampler2D frame;
-in vec2 uv;
-out vec4 colour;
-void main() {
-    colour = vec4(texture(frame, uv).rgb, 1.0);
-}
-"""
-"""a packed frame's 24 bits, unchanged: each is a plane the projector shows on its own"""
 SETTLE_POLLS = 3
 """event polls after opening, so the window manager has placed the window before it is checked"""
 
@@ -73,7 +63,7 @@ class WindowProjector(Projector):
         self.timer = FrameTimer(settings.clock or mode.refresh_rate)
         self._vsync = SimulatedVsync(settings.clock) if settings.clock else None
         if settings.bitplanes:
-            self._blit = TexturedQuad(ctx, _PACKED_BLIT_FRAGMENT, rows_up=True)
+            self._blit = TexturedQuad(ctx, PACKED_FRAGMENT, rows_up=True)
         else:
             self._blit = TexturedQuad(ctx, _BLIT_FRAGMENT, rows_up=True)
             self._blit.program["channel"].value = CHANNELS[settings.channel]

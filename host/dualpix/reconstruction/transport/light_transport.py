@@ -283,9 +283,6 @@ def _read_transport(path: Path) -> LightTransport:
             archive.read_array(key) if key in headers else None
             for key in ("global_functions", "global_weights")
         )
-    problem = _global_problem(functions, weights, rows, cells)
-    if problem:
-        raise _Refused(problem)
     matrix = _csr(data, indices, indptr, rows, cells)
     if row_basis is not None:
         if row_basis.size and int(row_basis.max()) >= len(bases):
@@ -295,7 +292,7 @@ def _read_transport(path: Path) -> LightTransport:
         return LightTransport(
             matrix, camera, projector, basis, level, bases, row_basis, functions, weights
         )
-    except DualpixError as error:  # checked above already; kept so a new rule stays one line
+    except DualpixError as error:  # the global part's values are checked here, the rest above
         raise _Refused(str(error)) from None
 
 
