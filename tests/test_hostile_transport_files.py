@@ -16,12 +16,11 @@ import scipy.sparse
 from fuzzing import EDITS, FUZZ_SETTINGS, edited, write_fresh
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from transport_scans import known_transport_scan
 
 from dualpix.cli.command import main
 from dualpix.errors import DualpixError
 from dualpix.io.acquisition_file import read_acquisition
-from dualpix.io.acquisition_writer import AcquisitionWriter
-from dualpix.patterns import bernoulli_signs, halves, pack_signs
 from dualpix.reconstruction.transport import light_transport
 from dualpix.reconstruction.transport.light_transport import (
     MIXED,
@@ -336,25 +335,7 @@ def test_files_of_other_writers_and_dtypes_still_load(valid, tmp_path):
 
 def _scan(path: Path, truth: np.ndarray) -> Path:
     """A noise-free transport scan of a known T (CAMERA x GRID) with 4 held-out patterns."""
-    signs, extra = bernoulli_signs(2, GRID, 30), bernoulli_signs(2, GRID, 4, start=30)
-    with AcquisitionWriter(
-        path,
-        "transport",
-        GRID,
-        2,
-        pack_signs(signs),
-        measurement_shape=CAMERA,
-        validation_patterns=pack_signs(extra),
-    ) as writer:
-        writer.write_dataset("dark", np.zeros(CAMERA, np.float32))
-        for rows, append in ((signs, writer.append), (extra, writer.append_validation)):
-            for row in rows:
-                up, down = halves(row, GRID)
-                append(
-                    (truth @ up.ravel()).reshape(CAMERA).astype(np.float32),
-                    (truth @ down.ravel()).reshape(CAMERA).astype(np.float32),
-                )
-    return path
+    return known_transport_scan(path, truth, GRID, CAMERA, 30, 4, seed=2)
 
 
 @pytest.fixture

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 import scipy.sparse
+from transport_scans import known_transport_scan
 
 from dualpix.errors import DualpixError
 from dualpix.io.acquisition_file import read_acquisition
-from dualpix.io.acquisition_writer import AcquisitionWriter
-from dualpix.patterns import bernoulli_signs, halves, pack_signs
+from dualpix.patterns import bernoulli_signs
 from dualpix.reconstruction.noise import differential_noise
 from dualpix.reconstruction.operators import make_basis
 from dualpix.reconstruction.transport.light_transport import (
@@ -132,25 +132,7 @@ def test_colour_transports_use_one_file_per_channel(tmp_path):
 
 def _transport_scan(path, truth, camera_shape, held_out=5, seed=6):
     """A noise-free transport acquisition of a known T, with validation patterns."""
-    signs = bernoulli_signs(seed, GRID, 400)
-    extra = bernoulli_signs(seed, GRID, held_out, start=400)
-    with AcquisitionWriter(
-        path,
-        "transport",
-        GRID,
-        seed,
-        pack_signs(signs),
-        measurement_shape=camera_shape,
-        validation_patterns=pack_signs(extra),
-    ) as writer:
-        writer.write_dataset("dark", np.zeros(camera_shape, np.float32))
-        for rows, append in ((signs, writer.append), (extra, writer.append_validation)):
-            for row in rows:
-                up, down = halves(row, GRID)
-                append(
-                    (truth @ up.ravel()).reshape(camera_shape),
-                    (truth @ down.ravel()).reshape(camera_shape),
-                )
+    known_transport_scan(path, truth, GRID, camera_shape, 400, held_out, seed)
 
 
 def test_scan_file_to_transport_to_validation(tmp_path):
