@@ -20,7 +20,7 @@ from unittest import mock
 import numpy as np
 
 from dualpix.io.acquisition_writer import FLUSH_PATTERNS, AcquisitionWriter
-from dualpix.patterns import PatternRows
+from dualpix.patterns import PatternSet
 
 CASES = (
     ("single-pixel 128x128", (128, 128), (), 6554),
@@ -36,7 +36,7 @@ def _flush_seconds(folder: Path, grid, measurement, count, rounds, sync: bool) -
         "transport" if measurement else "single-pixel",
         grid,
         1,
-        PatternRows(1, grid, count),
+        PatternSet("bernoulli", grid, count, 1),
         measurement,
     )
     layout = time.perf_counter() - started

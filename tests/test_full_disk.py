@@ -19,7 +19,7 @@ from dualpix.cli.command import main
 from dualpix.errors import DualpixError
 from dualpix.io.acquisition_file import read_acquisition
 from dualpix.io.acquisition_writer import AcquisitionWriter
-from dualpix.patterns import PatternRows
+from dualpix.patterns import PatternSet
 
 SENSOR = "sim://?scene=camera&noise=realistic&seed=3"
 PLAN = ["--size", "8", "--patterns", "300", "--validation", "10", "--seed", "2"]
@@ -140,7 +140,7 @@ def test_a_vanished_folder_stops_the_scan_with_one_line(tmp_path, monkeypatch, c
 
 def test_a_file_that_cannot_be_laid_out_is_not_left_behind(tmp_path):
     with mounted_tmpfs(tmp_path / "tiny", "16k") as disk:
-        rows = PatternRows(1, (64, 64), 400)
+        rows = PatternSet("bernoulli", (64, 64), 400, 1)
         with pytest.raises(DualpixError, match=r"cannot create .*: No space left on device"):
             AcquisitionWriter(disk / "scan.h5", "transport", (64, 64), 1, rows, (16, 16))
         assert list(disk.iterdir()) == []

@@ -22,7 +22,7 @@ from dualpix.cli.command import main
 from dualpix.errors import DualpixError
 from dualpix.io.acquisition_file import read_acquisition
 from dualpix.io.acquisition_writer import AcquisitionWriter
-from dualpix.patterns import PatternRows
+from dualpix.patterns import PatternSet
 
 SHAPE = (8, 8)
 FUZZ = settings(
@@ -34,8 +34,8 @@ FUZZ = settings(
 
 
 def _valid(path, count=20, completed=20, validation=4):
-    rows = PatternRows(1, SHAPE, count)
-    held = PatternRows(1, SHAPE, validation, count)
+    rows = PatternSet("bernoulli", SHAPE, count, 1)
+    held = PatternSet("bernoulli", SHAPE, validation, 1, count)
     with AcquisitionWriter(
         path, "single-pixel", SHAPE, 1, rows, (), validation_patterns=held
     ) as writer:
@@ -158,8 +158,10 @@ def test_a_file_a_running_scan_holds_reads_what_it_has_counted(tmp_path):
         import sys, time
         import numpy as np
         from dualpix.io.acquisition_writer import AcquisitionWriter
-        from dualpix.patterns import PatternRows
-        w = AcquisitionWriter({str(path)!r}, "single-pixel", (8, 8), 1, PatternRows(1, (8, 8), 100))
+        from dualpix.patterns import PatternSet
+        w = AcquisitionWriter(
+            {str(path)!r}, "single-pixel", (8, 8), 1, PatternSet("bernoulli", (8, 8), 100, 1)
+        )
         for i in range(70):
             w.append(float(i), 0.5)
         w.flush()

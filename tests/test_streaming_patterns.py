@@ -11,11 +11,11 @@ from dualpix.acquisition.scan import ScanPlan
 from dualpix.cli.command import main
 from dualpix.errors import DualpixError
 from dualpix.io.acquisition_writer import AcquisitionWriter
-from dualpix.patterns import PatternRows, bernoulli_signs, pack_signs
+from dualpix.patterns import PatternSet, bernoulli_signs, pack_signs
 
 
 def test_rows_made_by_blocks_are_the_set_itself():
-    rows = PatternRows(9, (5, 7), 600, start=13)
+    rows = PatternSet("bernoulli", (5, 7), 600, 9, 13)
     streamed = np.concatenate(list(rows.packed_blocks(rows=256)))
     np.testing.assert_array_equal(streamed, pack_signs(bernoulli_signs(9, (5, 7), 600, 13)))
     assert rows.packed_width == 5
@@ -25,7 +25,7 @@ def _peak_bytes_laying_out(path, count: int) -> int:
     tracemalloc.start()
     try:
         AcquisitionWriter(
-            path, "single-pixel", (256, 256), 3, PatternRows(3, (256, 256), count)
+            path, "single-pixel", (256, 256), 3, PatternSet("bernoulli", (256, 256), count, 3)
         ).close()
         return tracemalloc.get_traced_memory()[1]
     finally:

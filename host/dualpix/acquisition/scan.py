@@ -26,7 +26,7 @@ from dualpix.io.acquisition_file import read_header
 from dualpix.io.acquisition_writer import AcquisitionWriter, check_free_space, planned_bytes
 from dualpix.io.limits import byte_size, memory_budget
 from dualpix.io.structured_patterns import load_structured_patterns
-from dualpix.patterns import PatternRows, grid_problem
+from dualpix.patterns import PatternSet, grid_problem
 
 
 @dataclass(frozen=True)
@@ -390,10 +390,12 @@ def _create(mode, plan: ScanPlan, setup: _Setup, placement, projector, sensor, o
         mode,
         plan.grid_shape,
         plan.seed,
-        PatternRows(plan.seed, plan.grid_shape, plan.count),
+        PatternSet("bernoulli", plan.grid_shape, plan.count, plan.seed),
         measurement_shape=dark.shape,
         attrs=attrs,
-        validation_patterns=PatternRows(plan.seed, plan.grid_shape, plan.validation, plan.count),
+        validation_patterns=PatternSet(
+            "bernoulli", plan.grid_shape, plan.validation, plan.seed, plan.count
+        ),
         structured=structured,
     )
     writer.write_dataset("dark", dark)

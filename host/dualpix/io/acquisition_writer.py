@@ -31,7 +31,7 @@ from dualpix.io.acquisition_file import (
     text,
 )
 from dualpix.io.limits import byte_size
-from dualpix.patterns import PatternRows
+from dualpix.patterns import PatternSet
 
 FLUSH_PATTERNS = 64
 FLUSH_SECONDS = 1.0
@@ -71,12 +71,12 @@ class _Series:
         self.pending: list[tuple[np.ndarray, ...]] = []
 
     @classmethod
-    def create(cls, group, rows: "PatternRows | np.ndarray", measurement_shape: tuple[int, ...]):
+    def create(cls, group, rows: "PatternSet | np.ndarray", measurement_shape: tuple[int, ...]):
         """Lay out a new series: its patterns (written a block at a time) and both halves, full
         size, allocated now and NaN until measured."""
-        count = rows.count if isinstance(rows, PatternRows) else len(rows)
+        count = rows.count if isinstance(rows, PatternSet) else len(rows)
         group.attrs["completed"] = 0
-        if isinstance(rows, PatternRows):
+        if isinstance(rows, PatternSet):
             patterns = group.create_dataset(
                 "patterns", shape=(count, rows.packed_width), dtype=np.uint8
             )
@@ -132,7 +132,7 @@ class _Series:
 class AcquisitionWriter:
     """Creates an acquisition file and appends measurements in pattern order.
 
-    ``validation_patterns`` (like the scan's: packed rows, or ``PatternRows`` generated a block
+    ``validation_patterns`` (like the scan's: packed rows, or ``PatternSet`` generated a block
     at a time) go to ``validation/``: held-out patterns measured the same way that
     reconstruction never uses. ``structured`` (names and (S, h, w) grey levels) go to
     ``validation/structured/``: one image per pattern, measured after all the others.
@@ -144,10 +144,10 @@ class AcquisitionWriter:
         mode: str,
         pattern_shape: tuple[int, int],
         seed: int,
-        packed_patterns: "PatternRows | np.ndarray",
+        packed_patterns: "PatternSet | np.ndarray",
         measurement_shape: tuple[int, ...] = (),
         attrs: dict | None = None,
-        validation_patterns: "PatternRows | np.ndarray | None" = None,
+        validation_patterns: "PatternSet | np.ndarray | None" = None,
         structured: tuple[list[str], np.ndarray] | None = None,
     ):
         import h5py
@@ -294,7 +294,7 @@ class AcquisitionWriter:
                     f"{self.path}: patterns of shape {patterns.shape} and type {patterns.dtype} "
                     f"are not packed rows of a {shape[1]}x{shape[0]} grid; not resumable"
                 )
-            rows = PatternRows(seed, shape, series.count, start)
+            rows = PatternSet("bernoulli", shape, series.count, seed, start)
             first = 0
             for block in rows.packed_blocks():
                 stored = patterns[first : first + len(block)]
@@ -520,7 +520,7 @@ def _stored_completed(group) -> int:
 
 
 def _count(rows) -> int:
-    return rows.count if isinstance(rows, PatternRows) else len(rows)
+    return rows.count if isinstance(rows, PatternSet) else len(rows)
 
 
 def _reason(error: OSError) -> str:

@@ -11,6 +11,8 @@ import numpy as np
 import pywt
 
 from dualpix.errors import DualpixError
+from dualpix.patterns import PatternSet, fwht
+from dualpix.patterns.walsh import hadamard_entries
 from dualpix.reconstruction.banded import BandedMatrix
 
 
@@ -231,10 +233,68 @@ class PatternOperator(LinearOperator):
         return self.matrix.T @ y
 
 
+class HadamardOperator(LinearOperator):
+    """S for a Hadamard family: row i is row ``rows[i]`` of H_N read at the columns
+    ``positions`` (one per cell), applied through the fast Walsh-Hadamard transform in
+    O(N log N) per signal; the dense k x n matrix exists only if ``matrix`` is asked for.
+
+    S x: the cells placed at their columns of a length-N signal (zeros elsewhere), transformed,
+    the rows picked. Sᵀ y: the measurements placed at their rows, transformed (H is symmetric),
+    the cells' columns picked.
+    """
+
+    def __init__(self, rows: np.ndarray, positions: np.ndarray, length: int):
+        self.rows = np.asarray(rows, dtype=np.int64)
+        self.positions = np.asarray(positions, dtype=np.int64)
+        self.length = int(length)
+        self.shape = (len(self.rows), len(self.positions))
+        self._in_place = len(self.positions) == self.length and np.array_equal(
+            self.positions, np.arange(self.length)
+        )
+
+    @classmethod
+    def of(cls, patterns: PatternSet) -> "HadamardOperator":
+        return cls(patterns.hadamard_rows, patterns.cell_positions, patterns.length)
+
+    def forward(self, x: np.ndarray) -> np.ndarray:
+        return self._apply(x, self.positions, self.rows, self._in_place)
+
+    def adjoint(self, y: np.ndarray) -> np.ndarray:
+        return self._apply(y, self.rows, self.positions, False)
+
+    def _apply(self, v, into: np.ndarray, out_of: np.ndarray, in_place: bool) -> np.ndarray:
+        """Place ``v``'s entries at ``into`` of a length-N signal, transform, read ``out_of``."""
+        v = np.asarray(v)
+        dtype = v.dtype if v.dtype in (np.float32, np.float64) else np.float64
+        if len(v) != len(into):
+            raise DualpixError(f"an operand of length {len(v)} does not fit {len(into)}")
+        columns = v.reshape(len(v), -1)
+        if in_place:
+            signal = columns.astype(dtype, copy=False)
+        else:
+            signal = np.zeros((self.length, columns.shape[1]), dtype=dtype)
+            signal[into] = columns
+        out = fwht(signal, axis=0)[out_of]
+        return out[:, 0] if v.ndim == 1 else out
+
+    @cached_property
+    def matrix(self) -> np.ndarray:
+        """The dense k x n ±1 matrix (float32): only for what needs it whole."""
+        return hadamard_entries(self.rows, self.positions).astype(np.float32)
+
+
+def pattern_operator(patterns: PatternSet, dtype: type = np.float32) -> LinearOperator:
+    """S for a pattern set: the fast operator for the Hadamard families, the dense matrix of
+    its rows (in ``dtype``) for Bernoulli, whose rows have no fast transform."""
+    if patterns.is_hadamard:
+        return HadamardOperator.of(patterns)
+    return PatternOperator(patterns.signs().astype(dtype))
+
+
 class MeasurementOperator(LinearOperator):
     """A = S Ψᵀ: coefficients to measurements. Applied matrix-free, or formed once by ``dense``."""
 
-    def __init__(self, patterns: PatternOperator, basis: Basis):
+    def __init__(self, patterns: "PatternOperator | HadamardOperator", basis: Basis):
         if patterns.shape[1] != basis.shape[0]:
             raise DualpixError(
                 f"patterns have {patterns.shape[1]} pixels but the basis has {basis.shape[0]}"
