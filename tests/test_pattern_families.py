@@ -126,9 +126,18 @@ def test_bernoulli_attributes_are_todays():
         ({"pattern_kind": "walsh", "seed": 1}, "pattern_kind is 'walsh'"),
         ({"pattern_kind": "hadamard", "seed": 1.5}, "seed is 1.5, not an integer"),
         ({"pattern_kind": "hadamard", "seed": 1, "pattern_order": "up"}, "pattern_order is 'up'"),
-        ({"pattern_kind": "hadamard-vd", "seed": 1}, "pattern_share is None"),
+        ({"pattern_kind": "hadamard", "seed": 1}, "pattern_order is None"),
         (
-            {"pattern_kind": "hadamard-vd", "seed": 1, "pattern_share": float("nan")},
+            {"pattern_kind": "hadamard-vd", "seed": 1, "pattern_order": "sequency"},
+            "pattern_share is None",
+        ),
+        (
+            {
+                "pattern_kind": "hadamard-vd",
+                "seed": 1,
+                "pattern_order": "sequency",
+                "pattern_share": float("nan"),
+            },
             "pattern_share is nan",
         ),
     ],

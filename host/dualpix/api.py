@@ -8,7 +8,15 @@ import importlib
 
 _API = {
     "dualpix.errors": ("DualpixError",),
-    "dualpix.patterns": ("Placement", "bernoulli_signs", "halves", "pack_signs", "unpack_signs"),
+    "dualpix.patterns": (
+        "PatternSet",
+        "Placement",
+        "bernoulli_signs",
+        "fwht",
+        "halves",
+        "pack_signs",
+        "unpack_signs",
+    ),
     "dualpix.acquisition.scan": ("ScanPlan", "ScanSummary", "scan_single_pixel", "scan_transport"),
     "dualpix.io.acquisition_file": ("Acquisition", "read_acquisition"),
     "dualpix.io.images": ("load_image", "save_image"),

@@ -26,18 +26,25 @@ from dualpix.io.acquisition_file import read_header
 from dualpix.io.acquisition_writer import AcquisitionWriter, check_free_space, planned_bytes
 from dualpix.io.limits import byte_size, memory_budget
 from dualpix.io.structured_patterns import load_structured_patterns
-from dualpix.patterns import PatternSet, grid_problem
+from dualpix.patterns import DEFAULT_SHARE, PatternSet, grid_problem
+from dualpix.patterns.families import ORDERED
 
 
 @dataclass(frozen=True)
 class ScanPlan:
-    """What to measure: pattern grid, how many patterns, and the seed they come from."""
+    """What to measure: pattern grid, how many patterns, and the family and seed they come
+    from."""
 
     grid_shape: tuple[int, int]
     count: int
     seed: int
     validation: int = 0
     """held-out patterns, measured after the scan's, never used to reconstruct"""
+    family: str = "bernoulli"
+    order: str = "sequency"
+    """how ordered Hadamard rows follow each other (``hadamard``, ``hadamard-vd``)"""
+    share: float = DEFAULT_SHARE
+    """``hadamard-vd``: the part of the rows that are the lowest in order"""
 
     def __post_init__(self) -> None:
         problem = grid_problem(self.grid_shape)
@@ -49,18 +56,52 @@ class ScanPlan:
             raise DualpixError(f"--validation {self.validation} must be 0 or more")
         if not (0 <= self.seed < 2**63):
             raise DualpixError(f"--seed {self.seed} must be a non-negative integer")
+        _ = self.patterns  # made now: a family that cannot fill the plan is refused here
+
+    @property
+    def patterns(self) -> PatternSet:
+        """The scan's rows 0 … count−1."""
+        return PatternSet(
+            self.family, self.grid_shape, self.count, self.seed, 0, self.order, self.share
+        )
+
+    @property
+    def held_out(self) -> PatternSet:
+        """The held-out rows: Bernoulli rows count … count+validation−1 of the seed, whatever
+        the scan's family, so random halves test every family's transport alike."""
+        return PatternSet("bernoulli", self.grid_shape, self.validation, self.seed, self.count)
 
     @classmethod
     def from_ratio(
-        cls, grid_shape: tuple[int, int], ratio: float, seed: int, validation: int = 0
+        cls, grid_shape: tuple[int, int], ratio: float, seed: int, validation: int = 0, **family
     ) -> "ScanPlan":
-        """``ratio`` of the grid's pixel count, as the paper counts sampling."""
+        """``ratio`` of the grid's pixel count, as the paper counts sampling; ``family``:
+        the pattern family's fields (family, order, share)."""
         if not (0.0 < ratio <= 1.0):
             raise DualpixError(f"--ratio {ratio} is impossible; give a fraction in (0, 1]")
         count = round(ratio * grid_shape[0] * grid_shape[1])
         if count < 1:
             raise DualpixError(f"--ratio {ratio} gives no pattern at this size; raise it")
-        return cls(grid_shape, count, seed, validation)
+        return cls(grid_shape, count, seed, validation, **family)
+
+    @classmethod
+    def of_file(cls, header) -> "ScanPlan":
+        """The plan a scan file was made from (its ``Header``), to resume it."""
+        patterns = header.pattern_set
+        if patterns is None:
+            raise DualpixError(
+                f"--resume: {header.attrs.get('pattern_kind')!r} patterns were made by another "
+                "tool and dualpix cannot make more of them; the file reconstructs as it is"
+            )
+        return cls(
+            header.pattern_shape,
+            header.count,
+            header.seed,
+            header.validation,
+            patterns.family,
+            patterns.order,
+            patterns.share,
+        )
 
 
 @dataclass(frozen=True)
@@ -202,11 +243,11 @@ def _setup(mode: str, plan, url, projector_spec, out: Path, options: ScanOptions
     header = read_header(out)
     if header.mode != mode:
         raise DualpixError(f"{out} is a {header.mode} scan; resume it with scan {header.mode}")
-    stored = ScanPlan(header.pattern_shape, header.count, header.seed, header.validation)
+    stored = ScanPlan.of_file(header)
     if plan is not None and plan != stored:
         raise DualpixError(
-            f"--resume: {out} holds {_describe(stored)}, not {_describe(plan)}; "
-            "give the same --size, --patterns, --seed and --validation, or leave them out"
+            f"--resume: {out} holds {_describe(stored)}, not {_describe(plan)}; give the same "
+            "--size, --patterns, --seed, --validation and pattern family, or leave them out"
         )
     attrs = header.attrs
     region = attrs.get("region")
@@ -254,7 +295,11 @@ def _stored_number(attrs: dict, name: str, default: float):
 
 def _describe(plan: ScanPlan) -> str:
     h, w = plan.grid_shape
-    return f"{plan.count} patterns of {w}x{h}, seed {plan.seed}, {plan.validation} held out"
+    family = "" if plan.family == "bernoulli" else f"{plan.family} "
+    if plan.family in ORDERED:
+        share = f", share {plan.share:g}" if plan.family == "hadamard-vd" else ""
+        family = f"{plan.family} ({plan.order}{share}) "
+    return f"{plan.count} {family}patterns of {w}x{h}, seed {plan.seed}, {plan.validation} held out"
 
 
 def _attribute_text(attrs: dict, name: str, out: Path) -> str:
@@ -390,12 +435,10 @@ def _create(mode, plan: ScanPlan, setup: _Setup, placement, projector, sensor, o
         mode,
         plan.grid_shape,
         plan.seed,
-        PatternSet("bernoulli", plan.grid_shape, plan.count, plan.seed),
+        plan.patterns,
         measurement_shape=dark.shape,
         attrs=attrs,
-        validation_patterns=PatternSet(
-            "bernoulli", plan.grid_shape, plan.validation, plan.seed, plan.count
-        ),
+        validation_patterns=plan.held_out,
         structured=structured,
     )
     writer.write_dataset("dark", dark)

@@ -36,6 +36,44 @@ def _grid_size(text: str) -> tuple[int, int]:
     return height, width
 
 
+def _add_family_options(parser: argparse.ArgumentParser) -> None:
+    """--pattern-family and its parameters; checked by the plan, as a TOML value would be."""
+    parser.add_argument(
+        "--pattern-family",
+        metavar="FAMILY",
+        help="bernoulli (default), hadamard, hadamard-scrambled or hadamard-vd "
+        "(see docs/scanning.md)",
+    )
+    parser.add_argument(
+        "--order",
+        metavar="ORDER",
+        help="hadamard, hadamard-vd: sequency (default) or cake-cutting",
+    )
+    parser.add_argument(
+        "--pattern-share",
+        type=float,
+        metavar="FRACTION",
+        help="hadamard-vd: the part of the patterns that are the lowest in order",
+    )
+
+
+def _family(args) -> dict:
+    """The plan's pattern-family fields from the options (only those given)."""
+    family = args.pattern_family or "bernoulli"
+    fields = {"family": family}
+    if args.order is not None:
+        if family not in ("hadamard", "hadamard-vd"):
+            raise DualpixError(
+                f"--order orders hadamard and hadamard-vd patterns, not {family}; leave it out"
+            )
+        fields["order"] = args.order
+    if args.pattern_share is not None:
+        if family != "hadamard-vd":
+            raise DualpixError(f"--pattern-share is for hadamard-vd, not {family}; leave it out")
+        fields["share"] = args.pattern_share
+    return fields
+
+
 def _region(text: str) -> tuple[int, int, int, int]:
     """``X,Y,W,H`` in projector pixels: the bounds the pattern grid is centred in."""
     match = re.fullmatch(r"(\d+),(\d+),(\d+),(\d+)", text)
@@ -110,6 +148,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "--ratio", type=float, default=0.4, help="patterns as a fraction of the pixels (0.4)"
     )
     demo.add_argument("--seed", type=int, default=1, help="pattern set and noise seed (1)")
+    _add_family_options(demo)
     demo.add_argument("--noise", choices=("off", "realistic"), default="off", help=NOISE_HELP)
     demo.add_argument(
         "--solver", default="tv", help="tv (default), amp (best, slower), fista, romp, omp"
@@ -154,6 +193,7 @@ def _build_parser() -> argparse.ArgumentParser:
         amount.add_argument("--patterns", type=int, help="number of patterns")
         parser_.add_argument("--validation", type=int, help="held-out patterns (default 0)")
         parser_.add_argument("--seed", type=int, help="pattern set seed (default 0)")
+        _add_family_options(parser_)
         parser_.add_argument("--out", type=Path, required=True, help="acquisition file (.h5)")
         parser_.add_argument("--overwrite", action="store_true", help="replace an existing --out")
         parser_.add_argument(
@@ -374,6 +414,7 @@ def _demo(args) -> dict:
         args.noise,
         args.out_dir,
         args.solver,
+        _family(args),
         progress=not args.json,
         text=sys.stderr if args.json else sys.stdout,
     )
@@ -516,7 +557,16 @@ def _scan_plan(args):
     file has it)."""
     from dualpix.acquisition.scan import ScanPlan
 
-    given = (args.size, args.ratio, args.patterns, args.seed, args.validation)
+    given = (
+        args.size,
+        args.ratio,
+        args.patterns,
+        args.seed,
+        args.validation,
+        args.pattern_family,
+        args.order,
+        args.pattern_share,
+    )
     if args.resume and all(value is None for value in given):
         return None
     if args.size is None or (args.ratio is None and args.patterns is None):
@@ -526,9 +576,10 @@ def _scan_plan(args):
         )
     seed = 0 if args.seed is None else args.seed
     validation = 0 if args.validation is None else args.validation
+    family = _family(args)
     if args.ratio is not None:
-        return ScanPlan.from_ratio(args.size, args.ratio, seed, validation)
-    return ScanPlan(args.size, args.patterns, seed, validation)
+        return ScanPlan.from_ratio(args.size, args.ratio, seed, validation, **family)
+    return ScanPlan(args.size, args.patterns, seed, validation, **family)
 
 
 def _reconstruct(args) -> dict:
@@ -541,6 +592,11 @@ def _reconstruct(args) -> dict:
 
         check_figure(args.figure)
     acquisitions = [read_acquisition(path) for path in args.scan_file]
+    for acquisition in acquisitions:
+        if acquisition.pattern_note is not None:
+            print(
+                f"dualpix: warning: {acquisition.path}: {acquisition.pattern_note}", file=sys.stderr
+            )
     if any(acquisition.mode == "transport" for acquisition in acquisitions):
         if len(acquisitions) > 1:
             raise DualpixError("a transport reconstruction takes one scan file")

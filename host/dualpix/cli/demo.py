@@ -29,11 +29,13 @@ def run_demo(
     noise: str,
     out_dir: Path,
     solver: str = "tv",
+    family: dict | None = None,
     progress: bool | None = None,
     text=None,
 ) -> dict:
     """Scan ``scene`` through the offscreen projector, reconstruct with ``solver``, write the
-    PNGs and the figure, report PSNR. ``progress``: the scan's progress on stderr (default:
+    PNGs and the figure, report PSNR. ``family``: the plan's pattern-family fields (family,
+    order, share; default Bernoulli); ``progress``: the scan's progress on stderr (default:
     on); ``text``: where the summary goes (default stdout)."""
     import h5py
 
@@ -49,7 +51,7 @@ def run_demo(
     if not out_dir.is_dir():
         raise DualpixError(f"--out-dir {out_dir}: no such directory; create it or give another")
     settings = SinglePixelSettings(solver)
-    plan = ScanPlan.from_ratio(size, ratio, seed)
+    plan = ScanPlan.from_ratio(size, ratio, seed, **(family or {}))
     paths = {
         name: check_output_folder(out_dir / name)
         for name in (SCAN_NAME, TRUTH_NAME, RECONSTRUCTION_NAME, FIGURE_NAME)
@@ -59,8 +61,9 @@ def run_demo(
     pixels = size[0] * size[1]
     url = f"sim://?scene={scene}&noise={noise}&seed={seed}"
     print(
-        f"scanning {url}: {plan.count} patterns (ratio {plan.count / pixels:.2f} of the "
-        f"{size[1]}x{size[0]} = {pixels} pixels) through the offscreen projector",
+        f"scanning {url}: {plan.count} {plan.family} patterns (ratio "
+        f"{plan.count / pixels:.2f} of the {size[1]}x{size[0]} = {pixels} pixels) through the "
+        "offscreen projector",
         file=sys.stderr,
     )
     summary = scan_single_pixel(
@@ -86,7 +89,8 @@ def run_demo(
             paths[FIGURE_NAME],
             truth,
             result.image,
-            f"dualpix demo: scene {scene!r}, {size[1]}x{size[0]}, noise {noise}, seed {seed}",
+            f"dualpix demo: scene {scene!r}, {size[1]}x{size[0]}, {plan.family} patterns, "
+            f"noise {noise}, seed {seed}",
             [
                 f"solver {solver}, {used}: ratio {result.patterns_used / pixels:.2f} "
                 f"(patterns / pixels)",
@@ -121,6 +125,7 @@ def run_demo(
         print(line, file=text)
     return {
         "solver": solver,
+        "pattern_family": plan.family,
         "patterns": result.patterns_used,
         "planned": plan.count,
         "psnr_db": round(quality, 3),

@@ -2,7 +2,9 @@
 
 The reader needs only the required attributes and datasets, accepts any integer type, and
 reads patterns from the file itself (the file is the truth: rows from other tools need not
-follow the seed). Everything is checked before anything large is read. The writer is
+follow the seed). The pattern family's attributes are checked into a ``PatternSet``; the fast
+operators of the Hadamard families are offered only when the stored rows are the ones those
+attributes make. Everything is checked before anything large is read. The writer is
 :mod:`dualpix.io.acquisition_writer`.
 """
 
@@ -13,7 +15,8 @@ import numpy as np
 
 from dualpix.errors import DualpixError
 from dualpix.io.limits import byte_size, memory_budget
-from dualpix.patterns import grid_problem, unpack_signs
+from dualpix.patterns import FAMILIES, PatternSet, grid_problem, pack_signs, unpack_signs
+from dualpix.patterns.families import BLOCK_ROWS
 
 FORMAT = "dualpix-acquisition"
 VERSION = 1
@@ -68,6 +71,20 @@ class Acquisition:
     validation: Measurements | None = None
     structured: StructuredFrames | None = None
     attrs: dict = field(default_factory=dict)
+    pattern_set: PatternSet | None = None
+    """the completed rows as the file's attributes describe them; None for a kind from another
+    tool (the stored rows are all there is)"""
+    pattern_note: str | None = None
+    """why a Hadamard family's fast operator is not used (its stored rows differ), or None"""
+
+    @property
+    def fast_patterns(self) -> PatternSet | None:
+        """The pattern set when it is a Hadamard family whose stored rows it regenerates (checked
+        at read time), so solvers may apply S through the transform; None: use the stored rows."""
+        patterns = self.pattern_set
+        if patterns is None or not patterns.is_hadamard or self.pattern_note is not None:
+            return None
+        return patterns
 
     @property
     def pixels(self) -> int:
@@ -94,6 +111,8 @@ class Header:
     validation: int
     """held-out patterns planned (rows of ``validation/patterns``; 0 without the group)"""
     attrs: dict
+    pattern_set: PatternSet | None = None
+    """all ``count`` rows as the attributes describe them; None for a kind from another tool"""
 
 
 def read_header(path: str | Path) -> Header:
@@ -149,8 +168,11 @@ def _header(path: Path, handle) -> Header:
     if mode not in MODES:
         raise DualpixError(f"{path}: mode is {mode!r}; expected one of {', '.join(MODES)}")
     kind = text(attrs.get("pattern_kind"))
-    if kind != "bernoulli":
-        raise DualpixError(f"{path}: pattern_kind is {kind!r}; only 'bernoulli' is known")
+    if not kind:
+        raise DualpixError(
+            f"{path}: pattern_kind is {kind!r}; give the pattern family's name (such as "
+            "'bernoulli') or the name of the tool that made the rows"
+        )
     seed = _integer(path, attrs, "seed")
     count = _integer(path, attrs, "count")
     completed = _integer(path, attrs, "completed")
@@ -164,7 +186,33 @@ def _header(path: Path, handle) -> Header:
     group = handle.get("validation")
     held_out = group.get("patterns") if hasattr(group, "get") else None
     validation = len(held_out) if hasattr(held_out, "shape") and held_out.ndim == 2 else 0
-    return Header(mode, pattern_shape, seed, count, completed, validation, attrs)
+    patterns = _pattern_set(path, attrs, kind, pattern_shape, count)
+    return Header(mode, pattern_shape, seed, count, completed, validation, attrs, patterns)
+
+
+def _pattern_set(path: Path, attrs: dict, kind: str, shape, count: int) -> PatternSet | None:
+    """The set a known family's attributes describe (checked, one line if they describe
+    none); None for a kind from another tool, whose stored rows stay valid."""
+    if kind not in FAMILIES:
+        return None
+    if count < 0:
+        raise DualpixError(f"{path}: count is {count}; it must not be negative")
+    try:
+        return PatternSet.from_attributes(attrs, shape, count)
+    except DualpixError as error:
+        raise DualpixError(f"{path}: {error}; the file's pattern attributes are damaged") from None
+
+
+def regenerated_mismatch(stored, patterns: PatternSet) -> int | None:
+    """The first row of ``stored`` (packed, len ``patterns.count``, a dataset or an array) that
+    is not what ``patterns`` makes, or None: checked block by block, never the whole set."""
+    for first in range(0, patterns.count, BLOCK_ROWS):
+        size = min(BLOCK_ROWS, patterns.count - first)
+        made = pack_signs(patterns.signs(first, size))
+        block = np.asarray(stored[first : first + size])
+        if not np.array_equal(block, made):
+            return first + int(np.flatnonzero((block != made).any(axis=1))[0])
+    return None
 
 
 def read_acquisition(path: str | Path) -> Acquisition:
@@ -218,6 +266,7 @@ def _read(path: Path, handle) -> Acquisition:
     if group is not None and _member(path, group, "structured", optional=True) is not None:
         structured = _read_structured(path, group["structured"], pattern_shape, measurement)
     extras = {name: _extra(path, handle, name, measurement) for name in ("dark", "flood")}
+    pattern_set, note = _completed_set(header, patterns)
     return Acquisition(
         path=path,
         mode=mode,
@@ -233,6 +282,26 @@ def _read(path: Path, handle) -> Acquisition:
         validation=validation,
         structured=structured,
         attrs={key: text(v) if isinstance(v, bytes) else v for key, v in header.attrs.items()},
+        pattern_set=pattern_set,
+        pattern_note=note,
+    )
+
+
+def _completed_set(header: Header, packed: np.ndarray) -> tuple[PatternSet | None, str | None]:
+    """The completed rows' pattern set and, for a Hadamard family whose stored rows are not
+    the ones it makes, why its fast operator is not used (Bernoulli rows are used as stored,
+    so they are not regenerated)."""
+    if header.pattern_set is None:
+        return None, None
+    patterns = header.pattern_set.with_rows(0, header.completed)
+    if not patterns.is_hadamard:
+        return patterns, None
+    bad = regenerated_mismatch(packed, patterns)
+    if bad is None:
+        return patterns, None
+    return patterns, (
+        f"stored pattern {bad} is not row {bad} of the file's {patterns.family} set (seed "
+        f"{patterns.seed}); reconstructing with the stored rows as a dense matrix (slower)"
     )
 
 

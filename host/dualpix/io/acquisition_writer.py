@@ -27,6 +27,7 @@ from dualpix.io.acquisition_file import (
     VERSION,
     Acquisition,
     read_header,
+    regenerated_mismatch,
     structured_parts,
     text,
 )
@@ -169,8 +170,13 @@ class AcquisitionWriter:
             root["format"] = _fixed(FORMAT)
             root["version"] = VERSION
             root["mode"] = _fixed(mode)
-            root["pattern_kind"] = _fixed("bernoulli")
-            root["seed"] = int(seed)
+            described = (
+                packed_patterns.attributes()
+                if isinstance(packed_patterns, PatternSet)
+                else {"pattern_kind": "bernoulli", "seed": int(seed)}
+            )
+            for key, value in described.items():
+                root[key] = _fixed(value) if isinstance(value, str) else value
             root["pattern_shape"] = np.asarray(pattern_shape, dtype=np.int64)
             for key, value in (attrs or {}).items():
                 root[key] = _fixed(value) if isinstance(value, str) else value
@@ -232,7 +238,7 @@ class AcquisitionWriter:
                 structured = group.get("structured")
                 if isinstance(structured, h5py.Group):
                     writer._structured = writer._checked_structured(structured, header)
-            writer._check_rows(header.seed, header.pattern_shape)
+            writer._check_rows(header)
         except DualpixError:
             writer._file.close()
             raise
@@ -280,12 +286,20 @@ class AcquisitionWriter:
         done = _stored_completed(group)
         return self._checked_series(group, len(names), done, STRUCTURED_FRAMES)
 
-    def _check_rows(self, seed: int, shape: tuple[int, int]) -> None:
-        """The stored patterns must be the seed's: a resumed scan shows the stored rows, and
-        rows that differ mean the file was damaged or is not this plan's."""
+    def _check_rows(self, header) -> None:
+        """The stored patterns must be the ones the file's attributes make (the scan's family,
+        and Bernoulli rows from ``count`` on for the held-out ones): a resumed scan shows the
+        stored rows, and rows that differ mean the file was damaged or is not this plan's."""
+        shape = header.pattern_shape
         width = (shape[0] * shape[1] + 7) // 8
-        start = 0
-        for series in (self._main, self._validation):
+        if header.pattern_set is None:
+            raise DualpixError(
+                f"{self.path}: its patterns are of kind {text(header.attrs['pattern_kind'])!r}, "
+                "which dualpix cannot make; not resumable (its completed patterns still "
+                "reconstruct)"
+            )
+        held_out = PatternSet("bernoulli", shape, self.validation_count, header.seed, header.count)
+        for series, rows in ((self._main, header.pattern_set), (self._validation, held_out)):
             if series is None:
                 continue
             patterns = series.group["patterns"]
@@ -294,19 +308,14 @@ class AcquisitionWriter:
                     f"{self.path}: patterns of shape {patterns.shape} and type {patterns.dtype} "
                     f"are not packed rows of a {shape[1]}x{shape[0]} grid; not resumable"
                 )
-            rows = PatternSet("bernoulli", shape, series.count, seed, start)
-            first = 0
-            for block in rows.packed_blocks():
-                stored = patterns[first : first + len(block)]
-                if not np.array_equal(stored, block):
-                    bad = first + int(np.flatnonzero((stored != block).any(axis=1))[0])
-                    raise DualpixError(
-                        f"{self.path}: stored pattern {start + bad} is not row {start + bad} of "
-                        f"seed {seed}; the file is damaged or not this scan's, so it cannot be "
-                        "resumed (its completed patterns still reconstruct)"
-                    )
-                first += len(block)
-            start += series.count
+            bad = regenerated_mismatch(patterns, rows)
+            if bad is not None:
+                index = rows.start + bad
+                raise DualpixError(
+                    f"{self.path}: stored pattern {index} is not row {index} of seed "
+                    f"{rows.seed} ({rows.family}); the file is damaged or not this scan's, so it "
+                    "cannot be resumed (its completed patterns still reconstruct)"
+                )
 
     @property
     def count(self) -> int:

@@ -190,10 +190,10 @@ class PatternSet:
             raise DualpixError(f"pattern_kind is {kind!r}; known kinds are {', '.join(FAMILIES)}")
         seed = attrs.get("seed")
         if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool):
-            raise DualpixError(f"seed is {seed!r}, not an integer")
+            raise DualpixError(f"seed is {_shown(seed)!r}, not an integer")
         options: dict = {}
         if kind in ORDERED:
-            order = _text(attrs.get("pattern_order", "sequency"))
+            order = _text(attrs.get("pattern_order"))
             if order not in ORDERS:
                 raise DualpixError(
                     f"pattern_order is {order!r}; known orders are {', '.join(ORDERS)}"
@@ -202,9 +202,14 @@ class PatternSet:
         if kind == "hadamard-vd":
             share = attrs.get("pattern_share")
             if not isinstance(share, (float, np.floating)) or not np.isfinite(share):
-                raise DualpixError(f"pattern_share is {share!r}, not a number in [0, 1]")
+                raise DualpixError(f"pattern_share is {_shown(share)!r}, not a number in [0, 1]")
             options["share"] = float(share)
         return cls(kind, shape, count, int(seed), start, **options)
+
+
+def _shown(value):
+    """A value as a message shows it: numpy scalars as the Python numbers they hold."""
+    return value.item() if isinstance(value, np.generic) else value
 
 
 def _text(value) -> str | None:

@@ -10,10 +10,6 @@ import numpy as np
 
 from dualpix.errors import DualpixError
 
-SMALL_SIDE = 16
-"""the first butterflies are done as one product with H_16: four passes over the data become
-one (measured faster than radix-2 throughout: docs/performance.md)"""
-
 
 def is_power_of_two(value: int) -> bool:
     return value >= 1 and value & (value - 1) == 0
@@ -28,7 +24,8 @@ def fwht(values: np.ndarray, axis: int = -1) -> np.ndarray:
 
     float32 stays float32 and float64 float64 (anything else becomes float64); the input is
     not changed. The length along ``axis`` must be a power of two. The butterflies run in place
-    on a copy laid out (N, signals), so each pass is a few large contiguous numpy operations.
+    on a copy laid out (N, signals), so each pass is a few large contiguous numpy operations
+    (measured against a compiled transform and cache-blocked variants: docs/performance.md).
     """
     values = np.asarray(values)
     dtype = values.dtype if values.dtype in (np.float32, np.float64) else np.float64
@@ -37,21 +34,20 @@ def fwht(values: np.ndarray, axis: int = -1) -> np.ndarray:
         raise DualpixError(f"a Walsh-Hadamard transform needs a power-of-two length, not {length}")
     moved = np.moveaxis(values, axis, 0)
     work = np.array(moved, dtype=dtype, order="C", copy=True).reshape(length, -1)
-    _butterflies(work)
+    fwht_columns(work)
     return np.moveaxis(work.reshape(moved.shape), 0, axis)
 
 
-def _butterflies(work: np.ndarray) -> None:
-    """Transform the columns of ``work`` (N, M), C-ordered, in place."""
-    length, signals = work.shape
-    small = min(SMALL_SIDE, length)
-    if small > 1:
-        # the lowest log2(small) stages at once: H_small applied to each run of `small` rows
-        blocks = work.reshape(length // small, small, signals)
-        blocks[...] = np.matmul(sylvester(small).astype(work.dtype), blocks)
-    half = small
+def fwht_columns(work: np.ndarray) -> None:
+    """Transform the columns of ``work`` (N, M), C-ordered float, in place (no copy: for
+    callers that built the array themselves): radix-2 stages of additions only, so the bits
+    never depend on a BLAS library's threads."""
+    length = work.shape[0]
+    if work.size == 0:
+        return
+    half = 1
     while half < length:
-        view = work.reshape(length // (2 * half), 2, half * signals)
+        view = work.reshape(length // (2 * half), 2, -1)
         upper, lower = view[:, 0], view[:, 1]
         kept = upper.copy()
         upper += lower

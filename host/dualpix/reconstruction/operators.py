@@ -11,8 +11,8 @@ import numpy as np
 import pywt
 
 from dualpix.errors import DualpixError
-from dualpix.patterns import PatternSet, fwht
-from dualpix.patterns.walsh import hadamard_entries
+from dualpix.patterns import PatternSet
+from dualpix.patterns.walsh import fwht_columns, hadamard_entries
 from dualpix.reconstruction.banded import BandedMatrix
 
 
@@ -235,7 +235,7 @@ class PatternOperator(LinearOperator):
 
 class HadamardOperator(LinearOperator):
     """S for a Hadamard family: row i is row ``rows[i]`` of H_N read at the columns
-    ``positions`` (one per cell), applied through the fast Walsh-Hadamard transform in
+    ``positions`` (one per cell), applied through the fast Walsh-Hadamard transform (``fwht``) in
     O(N log N) per signal; the dense k x n matrix exists only if ``matrix`` is asked for.
 
     S x: the cells placed at their columns of a length-N signal (zeros elsewhere), transformed,
@@ -270,11 +270,12 @@ class HadamardOperator(LinearOperator):
             raise DualpixError(f"an operand of length {len(v)} does not fit {len(into)}")
         columns = v.reshape(len(v), -1)
         if in_place:
-            signal = columns.astype(dtype, copy=False)
+            signal = np.array(columns, dtype=dtype, order="C", copy=True)
         else:
             signal = np.zeros((self.length, columns.shape[1]), dtype=dtype)
             signal[into] = columns
-        out = fwht(signal, axis=0)[out_of]
+        fwht_columns(signal)
+        out = signal[out_of]
         return out[:, 0] if v.ndim == 1 else out
 
     @cached_property
@@ -289,6 +290,16 @@ def pattern_operator(patterns: PatternSet, dtype: type = np.float32) -> LinearOp
     if patterns.is_hadamard:
         return HadamardOperator.of(patterns)
     return PatternOperator(patterns.signs().astype(dtype))
+
+
+def acquisition_operator(acquisition, dtype: type = np.float32) -> LinearOperator:
+    """S of a scan's completed patterns (an ``Acquisition``): through the transform when the
+    file's Hadamard rows are the ones its attributes make (``fast_patterns``, checked at read
+    time), otherwise the stored rows as a dense matrix: the file is the truth."""
+    fast = acquisition.fast_patterns
+    if fast is not None:
+        return HadamardOperator.of(fast)
+    return PatternOperator(acquisition.signs(dtype))
 
 
 class MeasurementOperator(LinearOperator):
