@@ -6,7 +6,14 @@ import scipy.linalg
 
 from dualpix.errors import DualpixError
 from dualpix.patterns import fwht
-from dualpix.patterns.walsh import hadamard_entries, ordered_rows, sequency, sylvester
+from dualpix.patterns.walsh import (
+    ENTRY_CHUNK,
+    PRODUCT_ELEMENTS,
+    hadamard_entries,
+    ordered_rows,
+    sequency,
+    sylvester,
+)
 
 
 @pytest.mark.parametrize("length", [1, 2, 8, 16, 64, 512])
@@ -92,3 +99,27 @@ def test_sequency_order_puts_the_low_frequencies_first():
     across = (np.diff(patterns, axis=2) != 0).sum(axis=2).max(axis=1)
     radius = down**2 + across**2
     assert list(radius) == sorted(radius)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_large_blocks_take_the_product_stages_and_agree_with_the_additions(dtype):
+    # 4096 x 256 = 2^20 elements: radix-16 products; 4096 x 8 columns at a time: additions
+    assert 4096 * 256 >= PRODUCT_ELEMENTS > 4096 * 8
+    block = np.random.default_rng(4).standard_normal((4096, 256)).astype(dtype)
+    whole = fwht(block, axis=0)
+    pieces = np.hstack([fwht(block[:, i : i + 8], axis=0) for i in range(0, 256, 8)])
+    H = sylvester(64).astype(np.float64)  # H_4096 = H_64 ⊗ H_64
+    cube = block.astype(np.float64).reshape(64, 64, 256)
+    exact = np.einsum("ij,jkm->ikm", H, np.einsum("ij,kjm->kim", H, cube)).reshape(4096, 256)
+    tolerance = 1e-4 * np.abs(exact).max() if dtype == np.float32 else 1e-9
+    np.testing.assert_allclose(whole, exact, atol=tolerance)
+    np.testing.assert_allclose(pieces, exact, atol=tolerance)
+
+
+def test_entries_made_in_chunks_are_the_transform_s_rows():
+    # 70 x 65536 entries is more than one chunk; row r of H_N is the transform of e_r
+    assert 70 * 65536 > ENTRY_CHUNK
+    rows = np.random.default_rng(5).choice(65536, size=70, replace=False)
+    units = np.zeros((70, 65536))
+    units[np.arange(70), rows] = 1
+    np.testing.assert_array_equal(hadamard_entries(rows, np.arange(65536)), fwht(units))

@@ -186,15 +186,16 @@ def _header(path: Path, handle) -> Header:
     group = handle.get("validation")
     held_out = group.get("patterns") if hasattr(group, "get") else None
     validation = len(held_out) if hasattr(held_out, "shape") and held_out.ndim == 2 else 0
-    patterns = _pattern_set(path, attrs, kind, pattern_shape, count)
+    patterns = _pattern_set(path, {**attrs, "seed": seed}, kind, pattern_shape, count)
     return Header(mode, pattern_shape, seed, count, completed, validation, attrs, patterns)
 
 
 def _pattern_set(path: Path, attrs: dict, kind: str, shape, count: int) -> PatternSet | None:
     """The set a known family's attributes describe (checked, one line if they describe
-    none); None for a kind from another tool, whose stored rows stay valid."""
-    if kind not in FAMILIES:
-        return None
+    none; ``attrs["seed"]`` already an int); None for a kind from another tool, whose stored
+    rows stay valid."""
+    if kind not in FAMILIES or (kind == "bernoulli" and not 0 <= attrs["seed"] < 2**63):
+        return None  # Bernoulli rows are read as stored: a seed no scan makes is no damage
     if count < 0:
         raise DualpixError(f"{path}: count is {count}; it must not be negative")
     try:

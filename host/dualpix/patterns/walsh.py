@@ -6,6 +6,8 @@ read row-major as an image is the outer product of row r // w of H_h and row r %
 2-D Walsh-Hadamard patterns, and the 1-D transform of a flattened image is the 2-D transform.
 """
 
+from functools import cache
+
 import numpy as np
 
 from dualpix.errors import DualpixError
@@ -38,13 +40,30 @@ def fwht(values: np.ndarray, axis: int = -1) -> np.ndarray:
     return np.moveaxis(work.reshape(moved.shape), 0, axis)
 
 
+RADIX = 16
+"""stages done at once, as one product with H_16, on large arrays"""
+PRODUCT_ELEMENTS = 1 << 20
+"""arrays of at least this many elements take the radix-16 products (BLAS on one thread: 2 to 3
+times faster than the additions there, measured: docs/performance.md); smaller ones, where
+limiting BLAS's threads would cost more than it saves, the radix-2 additions. The choice
+depends on the shape alone, so the bits never depend on the load or the cores."""
+
+
 def fwht_columns(work: np.ndarray) -> None:
     """Transform the columns of ``work`` (N, M), C-ordered float, in place (no copy: for
-    callers that built the array themselves): radix-2 stages of additions only, so the bits
-    never depend on a BLAS library's threads."""
-    length = work.shape[0]
-    if work.size == 0:
+    callers that built the array themselves)."""
+    if work.size == 0 or work.shape[0] == 1:
         return
+    if work.size < PRODUCT_ELEMENTS:
+        _addition_stages(work)
+        return
+    with _blas_threads().limit(limits=1, user_api="blas"):
+        _product_stages(work)
+
+
+def _addition_stages(work: np.ndarray) -> None:
+    """Radix-2 butterflies: per stage, a few large contiguous numpy operations."""
+    length = work.shape[0]
     half = 1
     while half < length:
         view = work.reshape(length // (2 * half), 2, -1)
@@ -55,19 +74,52 @@ def fwht_columns(work: np.ndarray) -> None:
         half *= 2
 
 
+def _product_stages(work: np.ndarray) -> None:
+    """log16(N) passes, each H_16 (or a smaller H at the last) times every group of 16 rows
+    ``span`` apart, written alternately into a scratch array and back."""
+    length = work.shape[0]
+    source, target = work, np.empty_like(work)
+    span = 1
+    while span < length:
+        small = min(RADIX, length // span)
+        shape = (length // (small * span), small, -1)
+        matrix = sylvester(small).astype(work.dtype)
+        np.matmul(matrix, source.reshape(shape), out=target.reshape(shape))
+        source, target = target, source
+        span *= small
+    if source is not work:
+        work[...] = source
+
+
+@cache
+def _blas_threads():
+    """One controller for every call: making one reads the loaded libraries (slow)."""
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
+
+
 def sylvester(length: int) -> np.ndarray:
     """H_length itself, int8 (small lengths only: it is length² bytes)."""
     index = np.arange(length)
     return hadamard_entries(index, index)
 
 
+ENTRY_CHUNK = 1 << 22
+"""entries computed at once by ``hadamard_entries`` (its int64 temporaries stay at 32 MiB)"""
+
+
 def hadamard_entries(rows: np.ndarray, columns: np.ndarray) -> np.ndarray:
     """int8 ±1 of shape (len(rows), len(columns)): H_N's entries at those natural-order rows and
     columns, (-1)^popcount(r & j), for any N above every index."""
-    rows = np.asarray(rows, dtype=np.int64)[:, None]
-    columns = np.asarray(columns, dtype=np.int64)[None, :]
-    parity = np.bitwise_count(rows & columns) & 1
-    return (1 - 2 * parity).astype(np.int8)
+    rows = np.asarray(rows, dtype=np.int64)
+    columns = np.asarray(columns, dtype=np.int64)
+    out = np.empty((len(rows), len(columns)), dtype=np.int8)
+    step = max(1, ENTRY_CHUNK // max(1, len(columns)))
+    for first in range(0, len(rows), step):
+        parity = np.bitwise_count(rows[first : first + step, None] & columns[None, :]) & 1
+        out[first : first + step] = 1 - 2 * parity.astype(np.int8)
+    return out
 
 
 def sequency(index: np.ndarray, length: int) -> np.ndarray:
