@@ -92,12 +92,15 @@ def test_rows_that_differ_from_the_parameters_are_used_as_stored(tmp_path, capsy
     assert "stored pattern 17 is not row 17 of seed 3 (hadamard-vd)" in capsys.readouterr().err
 
 
-def test_a_partial_scan_checks_only_its_completed_rows(tmp_path):
-    path = _file(tmp_path / "partial.h5", PatternSet("hadamard", SHAPE, 40, seed=3), 12)
+@pytest.mark.parametrize("family", ["hadamard", "hadamard-scrambled", "hadamard-vd"])
+def test_a_partial_scan_checks_only_its_completed_rows(tmp_path, family):
+    whole = PatternSet(family, SHAPE, 40, seed=3, share=0.5)
+    path = _file(tmp_path / "partial.h5", whole, 12)
     with h5py.File(path, "r+") as handle:
         handle["patterns"][30] = 0  # not yet measured: not what reconstruction uses
     acquisition = read_acquisition(path)
     assert acquisition.completed == 12 and acquisition.fast_patterns.count == 12
+    np.testing.assert_array_equal(acquisition.fast_patterns.signs(), whole.signs(0, 12))
     assert acquisition_operator(acquisition).shape == (12, 64)
 
 

@@ -52,6 +52,9 @@ def test_variable_density_takes_the_lowest_share_then_random_rows_beyond():
     assert not np.array_equal(rest, ordered[10:40])  # random, not the next in order
     other = PatternSet("hadamard-vd", (16, 16), 40, seed=4, share=0.25).hadamard_rows
     assert not np.array_equal(other[10:], rest)
+    first = PatternSet("hadamard-vd", (16, 16), 40, seed=3, share=0.25).with_rows(0, 12)
+    np.testing.assert_array_equal(first.hadamard_rows, rows[:12])  # a partial scan's rows
+    assert first.total == 40
     everything = PatternSet("hadamard-vd", (16, 16), 40, share=1.0).hadamard_rows
     np.testing.assert_array_equal(everything, ordered[:40])
 

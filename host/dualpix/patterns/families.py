@@ -48,7 +48,9 @@ class PatternSet:
 
     Frozen and small: rows are made on demand, a block at a time (``signs``, ``packed_blocks``),
     so a scan of any size never holds its k x n set unless asked. For ``hadamard-vd`` the
-    lowest rows are the first round(share · count) of the slice.
+    lowest rows are the first round(share · total) of the set, ``total`` being the scan's
+    planned count (default start + count), so a slice of the first rows (a partial scan) is
+    the same rows as the whole.
     """
 
     family: str
@@ -58,9 +60,15 @@ class PatternSet:
     start: int = 0
     order: str = "sequency"
     share: float = DEFAULT_SHARE
+    total: int | None = None
+    """``hadamard-vd``: the rows the share applies to; None for the other families"""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "shape", (int(self.shape[0]), int(self.shape[1])))
+        if self.family != "hadamard-vd":
+            object.__setattr__(self, "total", None)
+        elif self.total is None:
+            object.__setattr__(self, "total", self.start + self.count)
         problem = self.problem()
         if problem is not None:
             raise DualpixError(problem)
@@ -85,12 +93,15 @@ class PatternSet:
                 f"{self.family} patterns need grid sides that are powers of two, not {w}x{h}; "
                 "choose a size such as 64 or 128x64, or --pattern-family hadamard-scrambled"
             )
-        available = self.available
-        if self.start + self.count > available:
+        available = self.length - 1  # every row of H_N but the all-ones one
+        needed = max(self.start + self.count, self.total or 0)
+        if needed > available:
             return (
                 f"a {w}x{h} grid has {available} {self.family} patterns (the all-ones row is "
-                f"the flood), not {self.start + self.count}; measure fewer"
+                f"the flood), not {needed}; measure fewer"
             )
+        if self.total is not None and self.start + self.count > self.total:
+            return f"rows {self.start}+{self.count} run past the set's {self.total}"
         return None
 
     @property
@@ -103,13 +114,6 @@ class PatternSet:
         if self.family == "bernoulli":
             return 0
         return next_power_of_two(self.cells)
-
-    @property
-    def available(self) -> int:
-        """How many distinct rows the family has on this grid (all-ones row excluded)."""
-        if self.family == "bernoulli":
-            return 2**62
-        return self.length - 1
 
     @property
     def is_hadamard(self) -> bool:
@@ -133,7 +137,7 @@ class PatternSet:
         ordered = ordered_rows(self.shape, self.order)[1:]
         if self.family == "hadamard":
             return ordered[self.start : stop]
-        low = round(self.share * self.count)
+        low = round(self.share * self.total)
         rest = self._row_choice(ordered[low:])
         return np.concatenate([ordered[:low], rest])[self.start : stop]
 
@@ -167,7 +171,9 @@ class PatternSet:
 
     def with_rows(self, start: int, count: int) -> "PatternSet":
         """The same family and parameters, rows ``start .. start+count-1``."""
-        return PatternSet(self.family, self.shape, count, self.seed, start, self.order, self.share)
+        return PatternSet(
+            self.family, self.shape, count, self.seed, start, self.order, self.share, self.total
+        )
 
     # --- file attributes -----------------------------------------------------------------------
 
