@@ -33,6 +33,11 @@ def _scan(path, family, extra=(), size="16", patterns="40", mode="single-pixel",
     return main(argv)
 
 
+def _truth(path) -> np.ndarray:
+    with h5py.File(path, "r") as handle:
+        return handle["ground_truth/image"][()]
+
+
 @pytest.mark.parametrize(("family", "extra"), FAMILIES, ids=lambda v: "-".join(v) or "_")
 def test_a_scan_stores_the_family_s_rows_and_its_parameters(tmp_path, family, extra):
     path = tmp_path / "scan.h5"
@@ -48,7 +53,7 @@ def test_a_scan_stores_the_family_s_rows_and_its_parameters(tmp_path, family, ex
     np.testing.assert_array_equal(acquisition.patterns, pack_signs(patterns.signs()))
     assert acquisition.fast_patterns == patterns and acquisition.pattern_note is None
     # noise off: y₊ − y₋ is S x for the scene's cell means, through the fast operator too
-    truth = h5py.File(path, "r")["ground_truth/image"][()].ravel()
+    truth = _truth(path).ravel()
     operator = acquisition_operator(acquisition, np.float64)
     assert isinstance(operator, HadamardOperator)
     np.testing.assert_allclose(
@@ -64,7 +69,7 @@ def test_single_pixel_reconstruction_of_a_hadamard_scan(tmp_path, capsys):
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["patterns"] == 120
     image = np.load(out)
-    truth = h5py.File(path, "r")["ground_truth/image"][()]
+    truth = _truth(path)
     assert image.shape == (16, 16)
     assert np.corrcoef(image.ravel(), truth.ravel())[0, 1] > 0.8
 
@@ -181,3 +186,14 @@ def test_demo_with_a_family(tmp_path, capsys):
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["pattern_family"] == "hadamard" and report["planned"] == 77
     assert report["psnr_db"] > 15
+
+
+def test_bit_plane_frames_show_the_family_s_halves(tmp_path):
+    path = tmp_path / "planes.h5"
+    projector = ["--sensor", SENSOR, "--projector", "offscreen?bitplanes=24"]
+    assert _scan(path, "hadamard-scrambled", patterns="50", device=projector) == 0
+    acquisition = read_acquisition(path)
+    assert acquisition.attrs["projector_mode"] == "bitplanes"
+    truth = _truth(path).ravel().astype(np.float64)
+    predicted = acquisition_operator(acquisition, np.float64).forward(truth)
+    np.testing.assert_allclose(acquisition.differential(), predicted, atol=2e-3)
