@@ -101,6 +101,7 @@ def test_resume_makes_the_same_rows_and_measurements(tmp_path, capsys):
     assert main(argv) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["resumed_from"] == 7 and report["measured"] == 40
+    assert report["pattern_family"] == "hadamard-vd"  # from the file
     with h5py.File(whole, "r") as want, h5py.File(cut, "r") as got:
         for name in ("patterns", "positive", "negative"):
             np.testing.assert_array_equal(got[name][()], want[name][()], err_msg=name)

@@ -471,6 +471,7 @@ def _scan(args) -> dict:
         "out": str(summary.path),
         "measured": summary.measured,
         "planned": plan.count,
+        "pattern_family": plan.family,
         "validation": summary.validated,
         "structured": structured,
         "resumed_from": summary.resumed_from,
