@@ -52,6 +52,9 @@ def test_variable_density_takes_the_lowest_share_then_random_rows_beyond():
     assert not np.array_equal(rest, ordered[10:40])  # random, not the next in order
     other = PatternSet("hadamard-vd", (16, 16), 40, seed=4, share=0.25).hadamard_rows
     assert not np.array_equal(other[10:], rest)
+    first = PatternSet("hadamard-vd", (16, 16), 40, seed=3, share=0.25).with_rows(0, 12)
+    np.testing.assert_array_equal(first.hadamard_rows, rows[:12])  # a partial scan's rows
+    assert first.total == 40
     everything = PatternSet("hadamard-vd", (16, 16), 40, share=1.0).hadamard_rows
     np.testing.assert_array_equal(everything, ordered[:40])
 
@@ -126,9 +129,18 @@ def test_bernoulli_attributes_are_todays():
         ({"pattern_kind": "walsh", "seed": 1}, "pattern_kind is 'walsh'"),
         ({"pattern_kind": "hadamard", "seed": 1.5}, "seed is 1.5, not an integer"),
         ({"pattern_kind": "hadamard", "seed": 1, "pattern_order": "up"}, "pattern_order is 'up'"),
-        ({"pattern_kind": "hadamard-vd", "seed": 1}, "pattern_share is None"),
+        ({"pattern_kind": "hadamard", "seed": 1}, "pattern_order is None"),
         (
-            {"pattern_kind": "hadamard-vd", "seed": 1, "pattern_share": float("nan")},
+            {"pattern_kind": "hadamard-vd", "seed": 1, "pattern_order": "sequency"},
+            "pattern_share is None",
+        ),
+        (
+            {
+                "pattern_kind": "hadamard-vd",
+                "seed": 1,
+                "pattern_order": "sequency",
+                "pattern_share": float("nan"),
+            },
             "pattern_share is nan",
         ),
     ],
