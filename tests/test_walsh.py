@@ -97,8 +97,8 @@ def test_sequency_order_puts_the_low_frequencies_first():
     patterns = hadamard_entries(rows, np.arange(256)).reshape(-1, *shape)
     down = (np.diff(patterns, axis=1) != 0).sum(axis=1).max(axis=1)
     across = (np.diff(patterns, axis=2) != 0).sum(axis=2).max(axis=1)
-    radius = down**2 + across**2
-    assert list(radius) == sorted(radius)
+    keys = list(zip((down + across).tolist(), (down**2 + across**2).tolist(), strict=True))
+    assert keys == sorted(keys) and keys[:3] == [(0, 0), (1, 1), (1, 1)]
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])

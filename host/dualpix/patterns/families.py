@@ -33,8 +33,9 @@ from dualpix.patterns.walsh import (
 FAMILIES = ("bernoulli", "hadamard", "hadamard-scrambled", "hadamard-vd")
 ORDERED = ("hadamard", "hadamard-vd")
 """families whose rows follow an order of the grid's own 2-D Walsh-Hadamard patterns"""
-DEFAULT_SHARE = 0.5
-"""hadamard-vd: the part of the rows that are the lowest in order (provisional)"""
+DEFAULT_SHARE = 0.9
+"""hadamard-vd: the part of the rows that are the lowest in order (under TV a share of 0.9 is
+within 0.1 dB of the lowest rows alone at 1-10 %, 0.5 loses about 1 dB: docs/performance.md)"""
 BLOCK_ROWS = 256
 """rows made at once when a set is written or checked block by block"""
 

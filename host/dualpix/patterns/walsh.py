@@ -145,11 +145,12 @@ ORDERS = ("sequency", "cake-cutting")
 def ordered_rows(shape: tuple[int, int], order: str) -> np.ndarray:
     """Natural-order row indices of H_{hw} for a grid (h, w), lowest first, all-ones row first.
 
-    ``sequency``: by sa² + sb² (sa, sb the sign changes down and across the pattern), so the
-    first k rows are the patterns of lowest 2-D spatial frequency, a quarter disc as with
-    low-pass Fourier sampling. ``cake-cutting``: by the number of connected pieces of the
-    pattern, (sa + 1)(sb + 1) (Yu et al. 2019, Sci. Rep. 9: 'cake-cutting' ordering). Ties go
-    by natural index, so the order is one fixed permutation.
+    ``sequency``: by sa + sb (sa, sb the sign changes down and across the pattern), ties by
+    sa² + sb², so the first k rows are the patterns of lowest 2-D spatial frequency, a
+    triangle of them rounded at its corners (measured 0.1-0.8 dB above the quarter disc of
+    sa² + sb² under TV: docs/performance.md). ``cake-cutting``: by the number of connected
+    pieces of the pattern, (sa + 1)(sb + 1) (Yu et al. 2019, Sci. Rep. 9: 'cake-cutting'
+    ordering). Ties go by natural index, so the order is one fixed permutation.
     """
     h, w = shape
     across = sequency(np.arange(w), w)
@@ -157,7 +158,8 @@ def ordered_rows(shape: tuple[int, int], order: str) -> np.ndarray:
     sa = np.repeat(down, w)
     sb = np.tile(across, h)
     if order == "sequency":
-        key = sa * sa + sb * sb
+        radial = sa * sa + sb * sb
+        key = (sa + sb) * (int(radial.max()) + 1) + radial
     elif order == "cake-cutting":
         key = (sa + 1) * (sb + 1)
     else:
