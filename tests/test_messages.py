@@ -3,6 +3,7 @@ what they are, progress off a terminal, and nothing on stderr that is not a mess
 
 import io
 import itertools
+import json
 import os
 import re
 import shlex
@@ -16,6 +17,7 @@ import h5py
 import pytest
 
 from dualpix.acquisition.progress import DEFAULT_INTERVAL_S, ProgressBar, interval_seconds
+from dualpix.cli import command
 from dualpix.cli.command import main
 from dualpix.errors import DualpixError
 from dualpix_sim.board import read_first_line, spawn_command
@@ -218,3 +220,20 @@ def test_the_interval_is_a_few_seconds_unless_the_environment_says(monkeypatch):
     monkeypatch.setenv("DUALPIX_PROGRESS_SECONDS", "often")
     with pytest.raises(DualpixError, match="seconds between progress lines"):
         interval_seconds()
+
+
+def test_a_reader_that_leaves_early_ends_the_command_quietly(tmp_path):
+    child = _dualpix("demo", "--size", "16", "--out-dir", str(tmp_path), "--json")
+    child.stdout.close()  # as `dualpix demo | head -0` does
+    _, err = child.communicate(timeout=TIMEOUT_S)
+    assert child.returncode == 141 and "Traceback" not in err and "Exception" not in err, err
+    assert (tmp_path / "demo-scan.h5").exists()
+
+
+def test_json_has_no_infinity_where_a_figure_is_not_finite(monkeypatch, capsys):
+    """An exact relight has an infinite PSNR: it is reported as null, which any reader takes."""
+    report = {"psnr_db": float("inf"), "structured": [{"psnr_db": float("nan")}], "n": 1}
+    monkeypatch.setitem(command._COMMANDS, "devices", lambda args: report)
+    assert main(["devices", "--json"]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert json.loads(line) == {"psnr_db": None, "structured": [{"psnr_db": None}], "n": 1}

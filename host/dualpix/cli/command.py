@@ -3,6 +3,7 @@
 import argparse
 import dataclasses
 import json
+import math
 import os
 import re
 import shlex
@@ -392,15 +393,32 @@ def main(argv: list[str] | None = None) -> int:
     args = _build_parser().parse_args(argv)
     try:
         report = _COMMANDS[args.command](args)
+        if args.json:
+            print(json.dumps(_json_safe(report), allow_nan=False), flush=True)
     except DualpixError as error:
         print(f"dualpix: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("dualpix: interrupted", file=sys.stderr)
         return 130
-    if args.json:
-        print(json.dumps(report))
+    except BrokenPipeError:
+        # the reader of our output left (`dualpix ... | head`): what was stored is stored
+        # (files are fsynced as they go); point stdout at nothing so the exit flush is silent
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     return 130 if report.get("interrupted") else 0
+
+
+def _json_safe(value):
+    """``value`` with every infinite or NaN float as None: JSON has no Infinity (a perfect
+    reconstruction's PSNR), and strict readers refuse Python's extension."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {key: _json_safe(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(item) for item in value]
+    return value
 
 
 def _demo(args) -> dict:
