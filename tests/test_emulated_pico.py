@@ -46,9 +46,10 @@ after launch here, more on a loaded machine)."""
 PLANES = "offscreen?bitplanes=5&clock=40"
 """A DLP's 5 planes per 40 Hz frame: 5 ms planes in the chip's time (an odd count splits
 patterns between frames)."""
-CHECKLIST_PLANES = "offscreen?bitplanes=8&clock=60"
-CHECKLIST_SETTINGS = "settle_us=130&integration_us=500&samples=8"
-"""The first bit-plane scan of docs/hardware.md: 2.1 ms planes, the window inside each."""
+CHECKLIST_PLANES = "offscreen?bitplanes=24&clock=60"
+CHECKLIST_SETTINGS = "settle_us=100&integration_us=300&samples=8"
+"""The first bit-plane scan of docs/hardware.md: a DLP's 24 planes at 60 Hz, 694 us each,
+the window inside each."""
 WAIT_S = 90.0
 PICO_CODES = 4096
 ADS_CODES = 32768
@@ -179,7 +180,7 @@ def test_triggered_stream_measures_each_frame_at_its_sync_pulse(picos, tmp_path,
 @pytest.mark.parametrize(
     ("projector", "settings"),
     [(PLANES, SETTINGS), (CHECKLIST_PLANES, CHECKLIST_SETTINGS)],
-    ids=["5-at-40Hz", "checklist-8-at-60Hz"],
+    ids=["5-at-40Hz", "checklist-24-at-60Hz"],
 )
 def test_a_bitplane_scan_reads_each_plane_at_its_trigger_as_the_virtual_board_does(
     picos, tmp_path, virtual, projector, settings

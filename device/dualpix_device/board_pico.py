@@ -66,8 +66,61 @@ HID_REPORT_DESCRIPTOR = bytes(
 # fmt: on
 
 
+ADC_BASE = 0x4004C000
+TIMER_RAWL = 0x40054028
+"""The RP2040's ADC registers (CS, then RESULT at +4) and the free-running microsecond timer's
+low word (RP2040 datasheet, sections 4.9.6 and 4.6.5)."""
+ADC_CS_EN = 1
+ADC_CS_START_ONCE = 1 << 2
+ADC_CS_AINSEL_SHIFT = 12
+
+_WINDOW_SOURCE = """
+@micropython.viper
+def window(edge: int, settle: int, samples: int, interval: int, cs_word: int, adc: int,
+           timer: int):
+    cs = ptr32(adc)
+    result = ptr32(adc + 4)
+    clock = ptr32(timer)
+    while ((int(clock[0]) - edge) & 0x3FFFFFFF) < settle:
+        pass
+    start = int(clock[0])
+    total = 0
+    peak = 0
+    i = 0
+    while i < samples:
+        due = start + i * interval
+        while int(clock[0]) - due < 0:
+            pass
+        cs[0] = cs_word
+        while not (int(cs[0]) & 0x100):  # CS.READY
+            pass
+        value = int(result[0]) & 0xFFF
+        total += value
+        if value > peak:
+            peak = value
+        i += 1
+    return (total, peak)
+"""
+"""One plane's reading as viper: settle after the edge (``ticks_us`` is the timer's low 30
+bits), then the samples, the ADC started and read through its registers and spaced by the
+timer: ~5 us a sample instead of ~40 us of bytecode around ``read_u16``. Compiled by the
+board at import (as protocol's CRC), so mpy-cross needs no ``-march``; on the RP2040 only
+(the RP2350's ADC and timer sit elsewhere)."""
+
+
+def _compile_window():
+    """The viper ``window`` function, or None where this port cannot compile it."""
+    space = {}
+    try:
+        exec(_WINDOW_SOURCE, space)
+    except Exception:  # a build without the native emitter
+        return None
+    return space["window"]
+
+
 class PicoADC:
-    """The RP2040/RP2350 SAR ADC: ``read_u16`` scales 12 bits to 16, so shift them back."""
+    """The RP2040/RP2350 SAR ADC: ``read_u16`` scales 12 bits to 16, so shift them back. On an
+    RP2040, ``window`` takes a plane's samples in machine code."""
 
     bits = PICO_ADC_BITS
     rate = PICO_ADC_RATE
@@ -75,9 +128,20 @@ class PicoADC:
 
     def __init__(self, pin=ADC_PIN):
         self._adc = machine.ADC(pin)
+        self._adc.read_u16()  # enabled, and the pin's channel selected
+        if "RP2040" in getattr(sys.implementation, "_machine", ""):
+            self._window = _compile_window()
+            start = ADC_CS_EN | ADC_CS_START_ONCE
+            self._cs_word = start | ((pin - ADC_PIN) << ADC_CS_AINSEL_SHIFT)
+            if self._window is not None:
+                self.window = self._plane_window
 
     def read(self):
         return self._adc.read_u16() >> 4
+
+    def _plane_window(self, edge_tick, settle_us, samples, interval_us):
+        registers = (self._cs_word, ADC_BASE, TIMER_RAWL)
+        return self._window(edge_tick, settle_us, samples, interval_us, *registers)
 
 
 class PinTrigger:
@@ -92,7 +156,9 @@ class PinTrigger:
             flags |= machine.Pin.IRQ_RISING
         if edge & P.EDGE_FALLING:
             flags |= machine.Pin.IRQ_FALLING
-        self._pin.irq(handler=lambda pin: handler(), trigger=flags)
+        # hard: counted and timed at the edge even while viper code (a plane's window, the
+        # CRC) runs, which a soft IRQ would wait for; the handler allocates nothing
+        self._pin.irq(handler=lambda pin: handler(), trigger=flags, hard=True)
 
     def disarm(self):
         self._pin.irq(handler=None)

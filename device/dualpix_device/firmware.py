@@ -4,10 +4,12 @@
 
 - adc: ``read() -> int`` (a raw code, 0..2**bits - 1) and optional attributes ``bits``
   (resolution), ``rate`` (samples per second) and ``saturation`` (the code from which a reading
-  counts as saturated: full scale, or lower where the amplifier clips first), and an optional
+  counts as saturated: full scale, or lower where the amplifier clips first), an optional
   ``begin(tag, half)`` called before each measurement's first reading with the MEASURE's pattern
   index and half (or the stream index and HALF_NONE), so a simulated ADC can key its noise to
-  the frame exactly as the host's simulator does;
+  the frame exactly as the host's simulator does, and an optional ``window(edge_tick,
+  settle_us, samples, interval_us) -> (sum, peak)``: the settle wait and the sampling loop in
+  machine code (the Pico's, for plane readings that must fit a DLP plane);
 - clock: ``ticks_us()``, ``ticks_diff(a, b)``, ``ticks_add(t, d)``, ``sleep_us(n)`` (on the
   board: the ``time`` module itself);
 - trigger: ``arm(edge, handler)`` and ``disarm()``, calling ``handler()`` on each edge (from an
@@ -19,6 +21,9 @@
 
 ``step()`` does one bounded unit of work (at most one request and one stream point), so a host
 test drives the board deterministically and a virtual board interleaves it with its own I/O.
+Plane streaming is the exception: its stream point is a loop that keeps taking readings while
+edges come (a return to ``step`` costs about a plane on a Pico), ending when the host sends
+bytes or no edge came for PLANE_WAIT_US; a link that needs servicing does it in ``read``.
 """
 
 from dualpix_device import protocol as P
@@ -41,6 +46,13 @@ MIN_PLANE_RATE = 100000
 60 Hz, so the Pico's 500 kS/s gives hundreds of samples in one; an ADS1115 (860/s) gives none."""
 BATCH_FLUSH_US = 20000
 """A partial batch goes out once no edge came for this long (the projector stopped)."""
+PLANE_WAIT_US = 2000
+"""How long the plane loop waits for the next edge before handing back to ``step``."""
+PLANE_POLL_US = 20
+"""Sleep between looks for the next edge inside the plane loop."""
+LINK_EVERY_US = 500
+"""How often the plane loop looks for the host's bytes between edges (a look costs ~40 us
+on a Pico, more than the rest of the wait)."""
 
 DEFAULT_INTEGRATION_US = 1000
 DEFAULT_SETTLE_US = 0
@@ -96,6 +108,8 @@ class Firmware:
         self.sample_rate = getattr(adc, "rate", 0)
         self._poll_trigger = getattr(trigger, "poll", None)
         self._begin = getattr(adc, "begin", None)
+        self._window = getattr(adc, "window", None)
+        self._batches = (P.BatchFrame(), P.BatchFrame())
         self._handlers = {
             P.HELLO: self._on_hello,
             P.CONFIGURE: self._on_configure,
@@ -129,6 +143,8 @@ class Firmware:
         self._edge_tick = 0
         self._per_batch = 0
         self._stream_id = 0
+        self._batch = self._batches[0]
+        self._sealing = None
         self._clear_batch()
         self._event_seq = 0
         self._decoder = P.Decoder()
@@ -196,15 +212,8 @@ class Firmware:
         self._feed()
         busy = False
         self.now_us()
-        if not self._pending:
-            try:
-                data = self._link.read(READ_CHUNK)
-            except Exception:  # a link that failed (USB reset): nothing to read this time
-                self.link_errors += 1
-                data = b""
-            if data:
-                busy = True
-                self._pending = self._decoder.feed(data)
+        if not self._pending and self._read_link():
+            busy = True
         if self._pending:
             busy = True
             item = self._pending.pop(0)
@@ -215,6 +224,18 @@ class Firmware:
         if self.streaming and self._stream_safely():
             busy = True
         return busy
+
+    def _read_link(self):
+        """Take what the host sent into the pending requests; True when there was any."""
+        try:
+            data = self._link.read(READ_CHUNK)
+        except Exception:  # a link that failed (USB reset): nothing to read this time
+            self.link_errors += 1
+            return False
+        if not data:
+            return False
+        self._pending = self._decoder.feed(data)
+        return True
 
     def _stream_safely(self):
         """One stream point; an exception stops the stream with ERROR(internal)."""
@@ -438,82 +459,152 @@ class Firmware:
 
     def _stop_stream(self):
         """Stop streaming and disarm; a partial batch is dropped (the host has stopped
-        listening for it)."""
+        listening for it), one being sealed goes out first."""
         if self.streaming and self.config.trigger == P.TRIGGER_EDGE:
             self._trigger.disarm()
         self.streaming = False
         self._per_batch = 0
+        self._finish_seal()
         self._clear_batch()
 
     def _clear_batch(self):
-        self._values = []
+        self._batch.count = 0
         self._batch_first = 0
         self._batch_flags = 0
         self._batch_saturated = 0
         self._batch_first_tick = 0
         self._batch_tick = 0
 
-    def _batch_step(self):
-        """Take at most one plane reading: at the newest trigger edge. An edge whose plane was
-        already over when the loop came to it (a later edge had come), or came while its
-        reading ran (the window reached into the next plane), is missed: the held readings go
-        out first, so a batch holds consecutive edges, and the next one says FLAG_OVERRUN with
-        its ``first`` showing how many were missed."""
-        if self._poll_trigger is not None:
-            self._poll_trigger()
-        edges = self._edges
-        if edges == self._edges_seen:
-            if self._values and self._clock.ticks_diff(self._clock.ticks_us(), self._batch_tick) > (
-                BATCH_FLUSH_US
-            ):
-                self._send_batch()
-            return False
+    def _plane_loop(self):
+        """Plane readings, one at each trigger edge, until the host sends bytes (``step``
+        handles them) or no edge came for PLANE_WAIT_US. Between edges the batch before is
+        sealed and sent in short steps, while the other buffer fills."""
+        clock = self._clock
+        poll = self._poll_trigger
+        busy = False
+        waiting_since = looked = clock.ticks_us()
+        while self.streaming:
+            if poll is not None:
+                poll()
+            edges = self._edges
+            if edges != self._edges_seen:
+                self._plane_reading(edges)
+                busy = True
+                waiting_since = clock.ticks_us()
+                continue
+            if self._sealing is not None:
+                self._seal_step()
+                busy = True
+                continue
+            now = clock.ticks_us()
+            if clock.ticks_diff(now, looked) >= LINK_EVERY_US:
+                looked = now
+                if self._pending or self._read_link():
+                    return True
+            if self._batch.count and clock.ticks_diff(now, self._batch_tick) > BATCH_FLUSH_US:
+                self._hand_off()  # the projector stopped: the partial batch goes out
+                continue
+            if clock.ticks_diff(now, waiting_since) > PLANE_WAIT_US:
+                return self._read_link() or busy
+            clock.sleep_us(PLANE_POLL_US)
+        return busy
+
+    def _plane_reading(self, edges):
+        """The reading of the newest edge's plane. An edge whose plane was already over when
+        the loop came to it (a later edge had come), or came while its reading ran (the window
+        reached into the next plane), is missed: the held readings go out first, so a batch
+        holds consecutive edges, and the next one says FLAG_OVERRUN with its ``first`` showing
+        how many were missed."""
         tick = self._edge_tick
         flags = P.FLAG_TRIGGERED
         if edges - self._edges_seen > 1:
             flags |= P.FLAG_OVERRUN
-            self._send_batch()
+            self._hand_off()
         self._edges_seen = edges
-        self._wait_until(tick, self.config.settle_us)
-        index = (edges - 1) & TICK_MASK
-        more, value, _, _ = self._sample(index, P.HALF_NONE, False)
+        index = edges - 1  # a small int for days of planes: masked once a batch, at its head
+        more, value = self._plane_sample(index, tick)
         if self._edges != edges:  # the next plane began before the last sample: not this one's
             self._edges_seen = edges - 1  # as if never reached: the next batch says OVERRUN
-            self._send_batch()
-            return True
-        if not self._values:
+            self._hand_off()
+            return
+        batch = self._batch
+        if not batch.count:
             self._batch_first = index
             self._batch_flags = flags
             self._batch_first_tick = tick
         self._batch_flags |= more
         if more & P.FLAG_SATURATED:
-            self._batch_saturated |= 1 << len(self._values)
-        self._values.append(value)
+            self._batch_saturated |= 1 << batch.count
+        batch.add(value)
         self._batch_tick = tick
-        if len(self._values) >= self._per_batch:
-            self._send_batch()
-        return True
+        if batch.count >= self._per_batch:
+            self._hand_off()
 
-    def _send_batch(self):
-        if not self._values:
+    def _plane_sample(self, index, tick):
+        """(flags, sum) of one plane's samples after settling from its edge at ``tick``:
+        through the ADC's machine-code ``window`` where it has one, else the general loop; no
+        wait after the last sample (the next edge paces the next reading)."""
+        window = self._window
+        cfg = self.config
+        if window is None:
+            self._wait_until(tick, cfg.settle_us)
+            flags, total, _, _ = self._sample(index & TICK_MASK, P.HALF_NONE, False)
+            return flags, total
+        if self._begin is not None:
+            self._begin(index & TICK_MASK, P.HALF_NONE)
+        samples = cfg.samples
+        total, peak = window(tick, cfg.settle_us, samples, cfg.integration_us // samples)
+        self.measurements += 1
+        return (P.FLAG_SATURATED if peak >= self.saturation else 0), total
+
+    def _hand_off(self):
+        """The filling batch, if it holds readings, is to be sealed and sent (after the one
+        still being sealed); the other buffer fills next."""
+        batch = self._batch
+        if not batch.count:
             return
-        fields = (
+        self._finish_seal()
+        self._seal_fields = (
             self._batch_first,
-            self._stream_id,
             self._batch_flags,
-            self.config.samples,
-            self._stamp(self._batch_first_tick),
-            self._stamp(self._batch_tick),
+            self._batch_first_tick,
+            self._batch_tick,
             self._batch_saturated,
         )
-        values = self._values
+        self._sealing = batch
+        self._seal_stage = 0
+        self._batch = self._batches[1] if batch is self._batches[0] else self._batches[0]
         self._clear_batch()
-        self._send(P.STREAM_BATCH, self._next_event(), fields, None, values)
+        self._feed()
+
+    def _seal_step(self):
+        """One of the three short steps that finish and send the batch being sealed."""
+        batch = self._sealing
+        stage = self._seal_stage
+        self._seal_stage = stage + 1
+        if stage == 0:
+            first, flags, first_tick, last_tick, saturated = self._seal_fields
+            samples = self.config.samples
+            t_first = self._stamp(first_tick)
+            t_last = self._stamp(last_tick)
+            seq = self._next_event()
+            first &= TICK_MASK
+            batch.head(seq, first, self._stream_id, flags, samples, t_first, t_last, saturated)
+        elif stage < 3:
+            batch.checksum(stage - 1)  # in two halves: each a short step
+        else:
+            self._sealing = None
+            self._link.write(batch.stuffed())
+            self.sent += 1
+
+    def _finish_seal(self):
+        while self._sealing is not None:
+            self._seal_step()
 
     def _stream_step(self):
         """Take at most one stream point: after a trigger edge, or when the timer is due."""
         if self._per_batch:
-            return self._batch_step()
+            return self._plane_loop()
         if self.config.trigger == P.TRIGGER_EDGE:
             if self._poll_trigger is not None:
                 self._poll_trigger()

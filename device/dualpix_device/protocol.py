@@ -304,6 +304,14 @@ def crc16(data, n: int, crc: int) -> int:
     return crc
 
 @micropython.viper
+def put32(buffer, at: int, value: int):
+    buf = ptr8(buffer)
+    buf[at] = value
+    buf[at + 1] = value >> 8
+    buf[at + 2] = value >> 16
+    buf[at + 3] = value >> 24
+
+@micropython.viper
 def stuff(frame, end: int):
     buf = ptr8(frame)
     code_at = 0
@@ -339,6 +347,15 @@ def _compile_viper():
 _VIPER = _compile_viper()
 _crc16_viper = _VIPER.get("crc16")
 _stuff_viper = _VIPER.get("stuff")
+
+
+def _put32_struct(buffer, at, value):
+    struct.pack_into("<I", buffer, at, value)
+
+
+_put32 = _VIPER.get("put32", _put32_struct)
+"""A uint32 little-endian into a buffer: viper where it compiles (~4 times cheaper than
+``pack_into`` on a Pico, once per plane reading)."""
 
 
 def crc16(data, crc=0xFFFF):
@@ -490,6 +507,54 @@ def _stuff(frame, end):
         zero = frame.find(b"\x00", code_at + 1)
         frame[code_at] = zero - code_at
         code_at = zero
+
+
+class BatchFrame:
+    """A STREAM_BATCH frame built in place: each reading packed as it is taken (``add``), then
+    sealed in three short steps (``head``, ``checksum``, ``stuffed``) that a board runs between
+    trigger edges, so no step holds it longer than a fraction of a DLP plane. The bytes equal
+    ``encode``'s; the fields are not range-checked (the firmware makes them in range: readings
+    are sums of clamped codes, ticks are masked), which is what makes it cheap on a Pico."""
+
+    def __init__(self):
+        self.buffer = bytearray(_BATCH_VALUES_AT + 4 * BATCH_MAX + CRC_SIZE + 1)
+        self.count = 0
+        self._crc = 0xFFFF
+        self._end = 0
+
+    def add(self, value):
+        _put32(self.buffer, _BATCH_VALUES_AT + 4 * self.count, value)
+        self.count += 1
+
+    def head(self, seq, first, stream, flags, samples, t_first_us, t_last_us, saturated):
+        """Header and fixed fields, once the batch is complete."""
+        fields = (first, stream, flags, samples, t_first_us, t_last_us, saturated)
+        struct.pack_into(_BATCH_HEAD, self.buffer, 1, VERSION, STREAM_BATCH, seq, *fields)
+
+    def checksum(self, part=None):
+        """The CRC: at once, or in two short steps (``part`` 0, then 1)."""
+        end = _BATCH_VALUES_AT + 4 * self.count
+        middle = (end + 1) // 2
+        buffer = self.buffer
+        if part == 0:
+            self._crc = crc16(memoryview(buffer)[1:middle])
+            return
+        if part is None:
+            self._crc, middle = 0xFFFF, 1
+        crc = crc16(memoryview(buffer)[middle:end], self._crc)
+        buffer[end] = crc >> 8
+        buffer[end + 1] = crc & 0xFF
+        buffer[end + 2] = 0
+        self._end = end + 2
+
+    def stuffed(self):
+        """The wire frame (COBS done in place; valid until the buffer is filled again)."""
+        _stuff(self.buffer, self._end)
+        return memoryview(self.buffer)[: self._end + 1]
+
+
+_BATCH_HEAD = HEADER_FORMAT + BY_TYPE[STREAM_BATCH].format[1:]
+_BATCH_VALUES_AT = 1 + HEADER_SIZE + BY_TYPE[STREAM_BATCH].size
 
 
 def encode_values(mtype, seq, named, text=None, values=None):

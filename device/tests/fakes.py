@@ -102,12 +102,25 @@ class FakeLink:
 
 
 class FakeTrigger:
-    """Edges happen when the test calls ``fire``; they reach the handler only while armed."""
+    """Edges happen when the test calls ``fire``, or at the ticks given to ``schedule`` once
+    ``clock`` reaches them (polled, each passed its own tick, as a DLP's plane edges); they
+    reach the handler only while armed."""
 
-    def __init__(self):
+    def __init__(self, clock=None):
         self.handler = None
         self.edge = None
         self.arms = 0
+        self.clock = clock
+        self.due = []
+
+    def schedule(self, tick):
+        self.due.append(tick)
+
+    def poll(self):
+        while self.due and self.due[0] <= self.clock.t:
+            tick = self.due.pop(0)
+            if self.handler is not None:
+                self.handler(tick)
 
     def arm(self, edge, handler):
         self.edge = edge

@@ -38,9 +38,10 @@ class _FakeMachinePin:
     def value(self):
         return _FakeMachinePin.level
 
-    def irq(self, handler=None, trigger=0):
+    def irq(self, handler=None, trigger=0, hard=False):
         self.handler = handler
         self.trigger = trigger
+        self.hard = hard
 
 
 class _FakeWDT:

@@ -22,7 +22,7 @@ class Board:
     def __init__(self, source=None, trigger=True, start=0, conversion_us=2, bits=12):
         self.clock = FakeClock(start)
         self.adc = FakeADC(self.clock, source, bits=bits, conversion_us=conversion_us)
-        self.trigger = FakeTrigger() if trigger is True else trigger or None
+        self.trigger = FakeTrigger(self.clock) if trigger is True else trigger or None
         self.link = FakeLink()
         self.watchdog = FakeWatchdog()
         self.reboots = 0
@@ -559,11 +559,13 @@ def _plane_board(per_batch=4, rate=500000, settle_us=0):
 
 
 def _planes(board, edges, period_us=700):
-    """Fire ``edges`` plane edges ``period_us`` apart, stepping the board after each."""
-    for _ in range(edges):
-        board.clock.advance(period_us - (board.clock.t % period_us))
-        board.trigger.fire()
-        board.fw.step()
+    """``edges`` plane edges ``period_us`` apart from the next multiple of it, and a step: the
+    plane loop takes them all, then waits for more and hands back."""
+    first = board.clock.t + period_us - board.clock.t % period_us
+    for plane in range(edges):
+        board.trigger.schedule(first + plane * period_us)
+    board.fw.step()
+    eq(board.trigger.due, [], "every edge came while the loop ran")
     return board.link.replies()
 
 
@@ -615,6 +617,30 @@ def test_a_reading_that_the_next_edge_overlapped_is_missed_not_kept():
     eq([(m.value("first"), len(m.values)) for m in batches], [(0, 2), (3, 4)])
     eq(batches[1].value("flags") & P.FLAG_OVERRUN, P.FLAG_OVERRUN, "the gap is flagged")
     eq(batches[1].values, (35,) * 4)
+
+
+class _WindowADC(FakeADC):
+    """An ADC with its own plane window (as the Pico's machine code): settles from the edge's
+    tick, then ``samples`` conversions ``interval`` apart."""
+
+    def window(self, edge_tick, settle_us, samples, interval_us):
+        self.clock.t = max(self.clock.t, edge_tick + settle_us)
+        start, values = self.clock.t, []
+        for i in range(samples):
+            self.clock.t = max(self.clock.t, start + i * interval_us)
+            values.append(self.read())
+        return sum(values), max(values)
+
+
+def test_plane_readings_go_through_the_adcs_own_window_where_it_has_one():
+    board = _plane_board(settle_us=30)
+    board.adc = board.fw._adc = _WindowADC(board.clock, lambda t: 4095 if t > 4000 else 9)
+    board.fw._window = board.adc.window
+    board.one(P.BATCH_START, 2, (3, 5))
+    batches = _planes(board, 6)
+    eq([m.values for m in batches], [(45,) * 3, (4095 * 5,) * 3], "5 samples a plane")
+    eq([m.value("saturated") for m in batches], [0, 0b111], "at the saturation code")
+    eq(board.adc.times[:5], [2130, 2150, 2170, 2190, 2210], "settled, then 20 us apart")
 
 
 def test_a_partial_batch_goes_out_once_the_edges_stop():

@@ -226,3 +226,20 @@ def test_schema_formats_are_unsigned_little_endian():
             true(char in "BHI", sch.name + " format " + sch.format)
         eq(len(sch.format) - 1, len(sch.fields), sch.name + " field count")
         true(sch.size + P.HEADER_SIZE + P.CRC_SIZE <= P.MAX_BODY, sch.name + " fits")
+
+
+def test_a_batch_frame_built_in_place_is_what_encode_gives():
+    batch = P.BatchFrame()
+    for count, whole in ((24, False), (1, True), (32, False), (0, True)):
+        batch.count = 0
+        values = [(7919 * i * count) % 0x10000000 for i in range(count)]
+        for value in values:
+            batch.add(value)
+        fields = (0xFFFFFF00 + count, 9, P.FLAG_TRIGGERED, 8, 123, 0xFFFFFFFF, (1 << count) - 1)
+        batch.head(65535 - count, *fields)
+        if whole:
+            batch.checksum()
+        else:
+            batch.checksum(0)
+            batch.checksum(1)
+        eq(bytes(batch.stuffed()), P.encode(P.STREAM_BATCH, 65535 - count, fields, None, values))
