@@ -120,6 +120,7 @@ class Firmware:
             P.RESET: self._on_reset,
             P.BATCH_START: self._on_batch_start,
         }
+        self._ticks_us = clock.ticks_us
         self._last_tick = clock.ticks_us()
         self._time_us = 0
         self.sent = 0
@@ -260,7 +261,9 @@ class Firmware:
     def on_edge(self, tick=None):
         """Trigger IRQ handler: count the edge and note when it came (``tick``, when the trigger
         knows it better than the clock now); no allocation."""
-        self._edge_tick = self._clock.ticks_us() if tick is None else tick
+        if tick is None:
+            tick = self._ticks_us()
+        self._edge_tick = tick
         self._edges += 1
 
     # -- replies ---------------------------------------------------------------------------
@@ -546,7 +549,7 @@ class Firmware:
         wait after the last sample (the next edge paces the next reading)."""
         window = self._window
         cfg = self.config
-        if window is None:
+        if window is None:  # the general loop
             self._wait_until(tick, cfg.settle_us)
             flags, total, _, _ = self._sample(index & TICK_MASK, P.HALF_NONE, False)
             return flags, total
@@ -578,23 +581,28 @@ class Firmware:
         self._feed()
 
     def _seal_step(self):
-        """One of the three short steps that finish and send the batch being sealed."""
+        """One of the short steps that finish and send the batch being sealed: stamps, header,
+        two halves of the CRC, COBS, the write."""
         batch = self._sealing
         stage = self._seal_stage
         self._seal_stage = stage + 1
-        if stage == 0:
-            first, flags, first_tick, last_tick, saturated = self._seal_fields
-            samples = self.config.samples
-            t_first = self._stamp(first_tick)
-            t_last = self._stamp(last_tick)
+        if stage == 0:  # each stage ~0.1 ms on a Pico
+            self._stamps = (self._stamp(self._seal_fields[2]), self._stamp(self._seal_fields[3]))
+        elif stage == 1:
+            first, flags, _, _, saturated = self._seal_fields
+            t_first, t_last = self._stamps
             seq = self._next_event()
+            samples = self.config.samples
             first &= TICK_MASK
             batch.head(seq, first, self._stream_id, flags, samples, t_first, t_last, saturated)
-        elif stage < 3:
-            batch.checksum(stage - 1)  # in two halves: each a short step
+        elif stage < 4:
+            batch.checksum(stage - 2)
+        elif stage == 4:
+            self._wire = batch.stuffed()
         else:
             self._sealing = None
-            self._link.write(batch.stuffed())
+            self._link.write(self._wire)
+            self._wire = None
             self.sent += 1
 
     def _finish_seal(self):

@@ -511,9 +511,9 @@ def _stuff(frame, end):
 
 class BatchFrame:
     """A STREAM_BATCH frame built in place: each reading packed as it is taken (``add``), then
-    sealed in three short steps (``head``, ``checksum``, ``stuffed``) that a board runs between
-    trigger edges, so no step holds it longer than a fraction of a DLP plane. The bytes equal
-    ``encode``'s; the fields are not range-checked (the firmware makes them in range: readings
+    sealed in short steps (``head``, ``checksum`` in one or two, ``stuffed``) that a board runs
+    between trigger edges, so no step holds it longer than a fraction of a DLP plane. The bytes
+    equal ``encode``'s; the fields are not range-checked (the firmware makes them in range: readings
     are sums of clamped codes, ticks are masked), which is what makes it cheap on a Pico."""
 
     def __init__(self):
