@@ -360,13 +360,11 @@ class Firmware:
         self._stream_left = count
         self._stream_index = 0
         self._stream_interval = interval_us
-        self._send(P.ACK, msg.seq, (msg.type,))
         if mode == P.TRIGGER_EDGE:
-            self._edges = 0
-            self._edges_seen = 0
-            self._trigger.arm(self.config.edge, self.on_edge)
+            self._arm()
         else:
             self._stream_due = self._clock.ticks_us()
+        self._send(P.ACK, msg.seq, (msg.type,))
 
     def _on_batch_start(self, msg):
         """Plane streaming: a reading at each trigger edge, sent ``per_batch`` at a time, each
@@ -394,10 +392,17 @@ class Firmware:
         self._per_batch = per_batch
         self._stream_id = stream
         self._clear_batch()
+        self._arm()
         self._send(P.ACK, msg.seq, (msg.type,))
+
+    def _arm(self):
+        """Count edges from 0; armed (and a polled input looked at once) before the ACK, as the
+        host shows the frames to measure once it has the ACK."""
         self._edges = 0
         self._edges_seen = 0
         self._trigger.arm(self.config.edge, self.on_edge)
+        if self._poll_trigger is not None:
+            self._poll_trigger()
 
     def _on_stream_stop(self, msg):
         self._stop_stream()

@@ -281,19 +281,29 @@ class ScreenTrigger:
 
 
 class _FirmwareLink:
-    """The firmware's link: bytes from the pty (after the fault relay) in, frames out."""
+    """The firmware's link: bytes from the pty (after the fault relay) in, frames out. It moves
+    them itself, as a Pico's USB does in the background, so a firmware that works in a loop
+    (the plane loop) is heard at once; the link of a firmware that was reset is dead."""
 
     def __init__(self, board: "VirtualBoard"):
         self._board = board
 
     def read(self, n: int) -> bytes:
-        rx = self._board._rx
+        board = self._board
+        if board.link is not self:
+            return b""
+        rx = board._rx
+        if not rx:
+            board._pull()
         data = bytes(rx[:n])
         del rx[:n]
         return data
 
     def write(self, data: bytes) -> None:
-        self._board._outbound(bytes(data))
+        board = self._board
+        if board.link is self:
+            board._outbound(bytes(data))
+            board._flush()
 
 
 class ServesFromThread:
@@ -363,6 +373,7 @@ class VirtualBoard(ServesFromThread):
         self.link_path = os.fspath(link) if link is not None else None
         self.path: str | None = None
         self.firmware: Firmware | None = None
+        self.link: _FirmwareLink | None = None
         self.boots = 0
         # MEASUREs in and RESULTs out: what fault indices count, while the plan has faults left
         self.measures_in = 0
@@ -421,8 +432,9 @@ class VirtualBoard(ServesFromThread):
     def _boot(self) -> None:
         """Power on: a fresh firmware (default settings, unconfigured), which sends INFO."""
         self.adc.refresh()
+        self.link = _FirmwareLink(self)
         self.firmware = Firmware(
-            self.adc, self.clock, self.trigger, _FirmwareLink(self), name=self.info_name()
+            self.adc, self.clock, self.trigger, self.link, name=self.info_name()
         )
         self._rx.clear()
         self.boots += 1
@@ -508,13 +520,26 @@ class VirtualBoard(ServesFromThread):
         if data:
             self._inbound(data)
 
+    def _pull(self) -> None:
+        """What the host sent since the serve loop last looked (unless a stall holds it)."""
+        if self._master is not None and time.monotonic() >= self._stall_until:
+            self._read_master()
+            self._follow_screen()
+
+    def _follow_screen(self) -> None:
+        """Before the firmware reads a request: INFO names the screen's scale as it is now, and
+        an armed trigger takes the frame on a newly attached screen as no new one before the
+        answer lets the host show the next."""
+        if self._rx and self.adc.refresh():
+            self.firmware.name = self.info_name()
+            self.trigger.poll()
+
     def _run_firmware(self) -> bool:
         """Step the firmware while it has work (bounded); True if it may have more. What a step
         sends leaves at once, not after the next step has found nothing to do."""
         if self._master is None or self.firmware is None:
             return False
-        if self._rx and self.adc.refresh():
-            self.firmware.name = self.info_name()
+        self._follow_screen()
         for _ in range(STEPS_PER_WAKE):
             busy = self.firmware.step()
             self._flush()
