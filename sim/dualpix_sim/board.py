@@ -201,6 +201,13 @@ class VirtualADC:
     def read(self) -> int:
         return self._code
 
+    def window(self, edge_tick: int, settle_us: int, samples: int, interval_us: int):
+        """A plane reading's samples (the firmware's fast path, as the Pico's machine code):
+        the plane's light is held for the whole plane, so every sample of the window is its
+        code, known at once rather than slept through (on a loaded host a 50 us sleep lasts
+        several times that, longer than a 333 us plane)."""
+        return samples * self._code, self._code
+
 
 class ScreenTrigger:
     """The board's trigger input wired to the projector's frame sync: each frame the host

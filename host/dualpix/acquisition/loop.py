@@ -34,6 +34,8 @@ class LoopReport:
 
 FRAME_ATTEMPTS = 8
 """tries at one bit-plane video frame before the scan stops"""
+FRAMES_IN_FLIGHT = 2
+"""bit-plane frames shown after one before its readings are taken"""
 LOST_PLANES = (
     f"{FRAME_ATTEMPTS} tries in a row at one video frame lost plane readings (missed or extra "
     "trigger edges); check the DLP's trigger output and its wiring to the sensor "
@@ -122,48 +124,53 @@ class ScanLoop:
 
     def _planes(self, record, patterns, stop, bar, done) -> None:
         """Bit planes: the halves in order, ``bitplanes`` of them per packed video frame, each
-        read at its plane's trigger edge. A frame's readings are taken once the next frame is
-        up (its last plane ends when the next frame begins), so the display never waits for
-        them. A pattern is stored once both its halves are read (with an odd plane count they
-        may be in two frames); a stop comes between frames."""
+        read at its plane's trigger edge. A frame's readings are taken once FRAMES_IN_FLIGHT
+        frames after it are up, so neither the display nor a late sensor waits for the
+        other (a frame's last plane ends when the next begins; its readings come some
+        milliseconds later over a link). A frame not proved to be read is shown again with
+        every frame after it, in order. A pattern is stored once both its halves are read
+        (with an odd plane count they may be in two frames); a stop comes between frames."""
         per_frame = self.projector.bitplanes
         queue: deque[tuple[np.ndarray, tuple[int, str]]] = deque()
         ups: dict[int, object] = {}
         patterns = iter(patterns)
-        shown = None
-        """the frame on display and the function that gives its readings once it is over"""
+        in_flight: deque[tuple[list, object]] = deque()
+        """the frames shown whose readings are to come, each with the function that gives them"""
         failures = 0
         while True:
             while len(queue) < per_frame and (item := next(patterns, None)) is not None:
                 index, row = item
                 positive, negative = halves(row, self.grid_shape)
                 queue += [(positive, (index, "positive")), (negative, (index, "negative"))]
-            frame = None
+            shown_one = False
             if queue and not stop.requested:
                 frame = [queue.popleft() for _ in range(min(per_frame, len(queue)))]
                 self.projector.show_planes([grid for grid, _ in frame])
-                readings = self.sensor.measure_planes([tag for _, tag in frame])
-            if shown is not None:
-                values = shown[1]()
-                if values is None:  # not provably its planes': both frames again, in order
-                    failures += 1
-                    self.report.remeasured += 1
-                    if failures >= FRAME_ATTEMPTS:
-                        raise DualpixError(LOST_PLANES)
-                    queue.extendleft(reversed(shown[0] + (frame or [])))
-                    shown = None
-                    continue
-                failures = 0
-                for (_, (pattern, half)), value in zip(shown[0], values, strict=True):
-                    self._check_saturation(value)
-                    if half == "positive":
-                        ups[pattern] = value
-                    else:
-                        self._store(record, pattern, ups.pop(pattern), value, bar)
-                        done(pattern)
-            if frame is None:
+                in_flight.append((frame, self.sensor.measure_planes([tag for _, tag in frame])))
+                shown_one = True
+            if not in_flight:
                 return
-            shown = (frame, readings)
+            if shown_one and len(in_flight) <= FRAMES_IN_FLIGHT:
+                continue
+            frame, readings = in_flight.popleft()
+            values = readings()
+            if values is None:  # not provably its planes': it and all after it again, in order
+                failures += 1
+                self.report.remeasured += 1
+                if failures >= FRAME_ATTEMPTS:
+                    raise DualpixError(LOST_PLANES)
+                again = frame + [half for later, _ in in_flight for half in later]
+                in_flight.clear()
+                queue.extendleft(reversed(again))
+                continue
+            failures = 0
+            for (_, (pattern, half)), value in zip(frame, values, strict=True):
+                self._check_saturation(value)
+                if half == "positive":
+                    ups[pattern] = value
+                else:
+                    self._store(record, pattern, ups.pop(pattern), value, bar)
+                    done(pattern)
 
     def _store(self, record, index: int, up, down, bar) -> None:
         record(up, down)
