@@ -26,7 +26,7 @@ from pathlib import Path
 from dualpix.acquisition.scan import ScanPlan, scan_single_pixel
 from dualpix.errors import DualpixError
 from dualpix.hardware.pico_image import firmware_files, firmware_uf2
-from dualpix_sim.emulated_pico import EmulatedPico, missing_reason
+from dualpix_sim.emulated_pico import EmulatedPico, board_label, missing_reason
 from dualpix_sim.screen import new_screen_name
 
 TARGET_BOOT_S = 5.0
@@ -37,7 +37,7 @@ URL = "integration_us=1000&samples=4&timeout_ms=200&retries=100"
 
 def one_run(compiled: bool, folder: Path) -> dict:
     screen = new_screen_name()
-    uf2 = firmware_uf2(firmware_files(compiled=compiled), f"screen={screen} scale=1")
+    uf2 = firmware_uf2(firmware_files(compiled=compiled), board_label(screen))
     pico = EmulatedPico(uf2, "camera", screen=screen)
     started = time.monotonic()
     try:

@@ -32,7 +32,13 @@ def frames_reference(tmp_path_factory):
 
 
 @pytest.mark.parametrize(
-    "faults", [None, "flip@3,drop@5,stall@7:0.4,reset@9,lose@11,dup@12", "extra-edge@4"]
+    "faults",
+    [
+        None,
+        "flip@3,drop@5,stall@7:0.4,reset@9,lose@11,dup@12",
+        "extra-edge@4",
+        "extra-edge@4,replay@0",  # the restart after the extra edge: a count a frame ahead
+    ],
 )
 def test_a_bitplane_board_scan_equals_the_frame_by_frame_one(tmp_path, frames_reference, faults):
     with VirtualBoard("camera", make_model("off")[0], faults=faults) as board:

@@ -29,7 +29,7 @@ from dualpix.hardware.board import Board, BoardSettings
 from dualpix.hardware.links import SerialLink
 from dualpix.io.acquisition_file import read_acquisition
 from dualpix_sim.board import VirtualBoard, make_model, read_first_line
-from dualpix_sim.emulated_pico import ADC_VREF, EmulatedPico, missing_reason
+from dualpix_sim.emulated_pico import ADC_VREF, EmulatedPico, board_label, missing_reason
 from dualpix_sim.screen import new_screen_name
 
 MISSING = missing_reason()
@@ -72,7 +72,7 @@ def _start(main=None, label=True, link=None, source=False, **options) -> Emulate
     enumerated is ``.path``."""
     screen = new_screen_name()
     files = pico_image.firmware_files(main=main, compiled=not source)
-    uf2 = pico_image.firmware_uf2(files, f"screen={screen} scale=1" if label else None)
+    uf2 = pico_image.firmware_uf2(files, board_label(screen) if label else None)
     pico = EmulatedPico(uf2, SCENE, screen=screen, link=link, **options)
     pico.start()
     return pico

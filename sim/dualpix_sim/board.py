@@ -33,7 +33,6 @@ from dualpix_sim.display import PlaneTiming
 from dualpix_sim.faults import (
     ANSWER_FAULTS,
     REQUEST_FAULTS,
-    TRIGGER_FAULTS,
     FaultPlan,
     drop_byte,
     flip_bit,
@@ -228,6 +227,8 @@ class ScreenTrigger:
         self.faults = faults
         self.frames_seen = 0
         """packed frames latched since power-on: what ``extra-edge@N`` counts"""
+        self.armed_on_planes = 0
+        """plane streams armed with a packed frame on the screen: what ``replay@N`` counts"""
         self._handler = None
         self._edge = P.EDGE_RISING
         self._seen: int | None = None
@@ -242,6 +243,20 @@ class ScreenTrigger:
         self._edges = 0
         if self.adc is not None:
             self.adc.forget_planes()
+            if self.adc.planes and self._seen is not None:
+                self._replay_fault()
+
+    def _replay_fault(self) -> None:
+        """``replay@N``: the frame on the screen plays again from its first plane now."""
+        armed, self.armed_on_planes = self.armed_on_planes, self.armed_on_planes + 1
+        if not (self.faults and self.faults.take(("replay",), armed)):
+            return
+        if self.adc.latch_planes(0) is None:
+            return
+        clock, planes = self.clock, self.adc.planes
+        period_us = 1e6 / (self.reader.geometry.rate * planes)
+        now = clock.ticks_us()
+        self._due = [(clock.ticks_add(now, round(i * period_us)), 1) for i in range(planes)]
 
     def disarm(self) -> None:
         self._handler = None
@@ -275,7 +290,7 @@ class ScreenTrigger:
                     self._due.append((now, missed * planes))
                 start = clock.ticks_add(self._due[-1][0], round(period_us)) if self._due else now
                 due = [(clock.ticks_add(start, round(i * period_us)), 1) for i in range(planes)]
-                if self.faults and self.faults.take(TRIGGER_FAULTS, self.frames_seen):
+                if self.faults and self.faults.take(("extra-edge",), self.frames_seen):
                     due.insert(min(7, planes), (clock.ticks_add(start, round(6.5 * period_us)), 1))
                 self.frames_seen += 1
                 self._due += due

@@ -81,6 +81,13 @@ PARENT_CHECK_S = 0.5
 _MESSAGE = struct.Struct("<cI")
 
 
+def board_label(screen: str) -> str:
+    """The ``label.txt`` of an emulated Pico's image: the virtual screen its photodiode sees,
+    scale 1 (the host's mean code is the reading), and that its clock is the emulator's, a
+    fraction of real time, so the host does not hold its edge times to its own clock."""
+    return f"screen={screen} scale=1 clock=emulated"
+
+
 def missing_reason() -> str | None:
     """Why the emulated Pico cannot run here (no Node, no rp2040js), or None when it can."""
     if shutil.which("node") is None:

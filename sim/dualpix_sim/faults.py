@@ -26,18 +26,22 @@ Answer faults (board -> host), at the N-th RESULT:
 In a plane stream (BATCH_START) there are no MEASUREs or RESULTs: N counts the STREAM_BATCH
 frames the board sends; the answer faults hit that batch, ``stall`` holds the board's output for
 S seconds, ``reset`` and ``vanish`` drop the batch and reboot or close the port. One fault is
-the DLP's, not the link's:
+the DLP's, not the link's, and so is a second:
 
 - ``extra-edge``: a spurious pulse on the trigger input halfway into the 7th plane of the N-th
   packed frame the board sees (a glitch on the cable): every later reading of that stream
   belongs to the plane before.
+- ``replay``: at the N-th plane stream armed while a packed frame is on the screen (0: the
+  first), the DLP plays that frame once more from its first plane (the stream began just before
+  a frame's first trigger): the board's edge count runs a whole frame ahead of the host's, with
+  every count and spacing as it should be.
 """
 
 from dataclasses import dataclass, field
 
 REQUEST_FAULTS = ("flip-in", "drop-in", "lose-in", "stall", "reset", "vanish")
 ANSWER_FAULTS = ("flip", "drop", "lose", "dup", "late")
-TRIGGER_FAULTS = ("extra-edge",)
+TRIGGER_FAULTS = ("extra-edge", "replay")
 TIMED = ("stall", "vanish", "late")
 DEFAULT_SECONDS = {"stall": 1.0, "vanish": 0.5, "late": 1.0}
 

@@ -76,7 +76,7 @@ def serve_emulated_pico(args) -> dict:
     """An emulated Pico booting ``--uf2``, or a UF2 made now whose label names a fresh virtual
     screen (so the host publishes its frames there) with scale 1: readings stay ADC codes."""
     from dualpix.hardware.pico_image import firmware_files, firmware_uf2, read_uf2
-    from dualpix_sim.emulated_pico import serve_main
+    from dualpix_sim.emulated_pico import board_label, serve_main
     from dualpix_sim.photodiode import SimUrlError
     from dualpix_sim.scenes import SceneError
     from dualpix_sim.screen import new_screen_name
@@ -100,7 +100,7 @@ def serve_emulated_pico(args) -> dict:
             raise DualpixError(f"--uf2 {args.uf2}: {error.strerror}; give a UF2 file") from None
         read_uf2(uf2, f"--uf2 {args.uf2}")
     else:
-        uf2 = firmware_uf2(firmware_files(), label=f"screen={screen} scale=1")
+        uf2 = firmware_uf2(firmware_files(), label=board_label(screen))
     try:
         serve_main(uf2, args.scene, args.link, args.seed, args.noise, screen, args.safe_mode, hang)
     except (SceneError, SimUrlError) as error:

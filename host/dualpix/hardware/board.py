@@ -37,6 +37,16 @@ from dualpix_device import protocol as P
 SEQ_WINDOW = 1024
 """Sequence numbers remembered, to tell late and duplicated answers from stray frames."""
 RECONNECT_BACKOFF_S = (0.02, 0.05, 0.1, 0.2)
+EDGE_SLACK_S = 0.0005
+"""How far before a frame's showing its first edge may seem to come, beyond the clock
+mapping's own uncertainty (half a PING round trip): the time stamp's rounding and the frame
+that reaches the display a little before the host's present returns."""
+CLOCK_DRIFT = 2e-4
+"""The board's crystal against the host's clock, at most (a Pico's is 30 ppm): how much
+further off the mapping may be per second since the PING."""
+CLOCK_MAP_S = 10.0
+"""A plane stream older than this starts again (with a new PING) at its next frame, so the
+drift allowance stays a fraction of a frame (2 ms after 10 s)."""
 HEADER_ERRORS = (P.E_CRC, P.E_FRAMING, P.E_OVERSIZE, P.E_VERSION)
 """ERROR codes the board sends as events: it saw a damaged frame, whose sequence it cannot
 know."""
@@ -118,6 +128,8 @@ class LinkStats:
     """plane batches that said trigger edges were missed (FLAG_OVERRUN)"""
     extra_edges: int = 0
     """plane batches with more edges than the frames shown, or edges off the plane period"""
+    early_edges: int = 0
+    """plane batches whose first edge came before the host showed the frame they count as"""
 
 
 class Reading(NamedTuple):
@@ -187,6 +199,9 @@ class Board:
         one stream point per edge"""
         self._held: dict[int, Reading] = {}
         """plane readings that arrived, by edge, until asked for"""
+        self._clock_map: tuple[int, float, float] | None = None
+        """(board µs, host perf_counter s, half the round trip) of the PING before the plane
+        stream began: maps the board's edge times to the host's clock"""
 
     # -- public ----------------------------------------------------------------------------
 
@@ -249,14 +264,18 @@ class Board:
 
         return self._run(action)
 
-    def plane_readings(self, first: int, count: int, limit: int, period_us: float):
+    def plane_readings(
+        self, first: int, count: int, limit: int, period_us: float, shown_at: float | None = None
+    ):
         """The plane readings of edges ``first`` .. ``first + count - 1`` of the current plane
         stream (Readings with the edge as ``pattern``), or None when they cannot all be proved
         to be those edges': a batch lost or damaged, edges missed (FLAG_OVERRUN), the board
         restarted, or extra edges (an edge at or past ``limit``, the edges the host's frames
-        account for, or a batch whose edges are not ``period_us`` apart). On extra edges the
-        stream is started again (its count from 0 at the next frame). Nothing is retried: the
-        caller shows the frame again."""
+        account for, or a batch whose edges are not ``period_us`` apart), or, with
+        ``shown_at`` (``time.perf_counter()`` when the frame reached the display), a first
+        edge that came before it: a count a whole frame ahead passes every other check. On
+        extra or early edges the stream is started again (its count from 0 at the next
+        frame). Nothing is retried: the caller shows the frame again."""
         s = self.settings
         timeout = s.timeout + count * (period_us or 0) / 1e6
         streams = self.streams
@@ -269,7 +288,8 @@ class Board:
                 if all(first + j in self._held for j in range(count)):
                     return [self._held.pop(first + j) for j in range(count)]
                 while self._inbox:
-                    if not self._plane_item(self._inbox.popleft(), first, limit, period_us):
+                    item = self._inbox.popleft()
+                    if not self._plane_item(item, first, limit, period_us, shown_at):
                         return None
                 if all(first + j in self._held for j in range(count)):
                     continue
@@ -293,7 +313,7 @@ class Board:
         self._configured = False
         self._run(lambda: None)
 
-    def _plane_item(self, item, first: int, limit: int, period_us: float) -> bool:
+    def _plane_item(self, item, first, limit, period_us, shown_at) -> bool:
         """Take one frame of a plane stream; False when the readings asked for are lost."""
         if isinstance(item, P.BadFrame):
             self.stats.bad_frames += 1
@@ -325,6 +345,10 @@ class Board:
         if flags & P.FLAG_OVERRUN and start > first:
             self.stats.missed_edges += 1
             return False
+        if start == first and shown_at is not None and self._before(t_first, shown_at):
+            self.stats.early_edges += 1
+            self._configured = False  # the count is off: start the stream again
+            return False
         for j, value in enumerate(values):
             if start + j >= first:
                 plane_flags = flags & ~P.FLAG_SATURATED
@@ -334,6 +358,26 @@ class Board:
                     start + j, P.HALF_NONE, plane_flags, value, samples, t_first, t_last, item.seq
                 )
         return True
+
+    def _before(self, board_us: int, host_s: float) -> bool:
+        """True when board time ``board_us`` was surely before host time ``host_s``; a
+        mapping too old to tell a frame's edges apart starts the stream again."""
+        if self._clock_map is None:
+            return False
+        pinged_us, pinged_s, half_rtt = self._clock_map
+        since = (((board_us - pinged_us + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)) / 1e6
+        if since > CLOCK_MAP_S:
+            self._configured = False
+        slack = half_rtt + EDGE_SLACK_S + CLOCK_DRIFT * abs(since)
+        return pinged_s + since + slack < host_s
+
+    def _map_clock(self) -> None:
+        """One PING round trip: the board's clock against the host's, to half its length."""
+        token = self._next_seq()
+        sent = time.perf_counter()
+        pong = self._exchange(P.PING, (token,), P.PONG, accept=lambda m: m.fields[0] == token)
+        back = time.perf_counter()
+        self._clock_map = (pong.fields[1], (sent + back) / 2, (back - sent) / 2)
 
     def ping(self, token: int = 0) -> int:
         """PING/PONG; the board's clock in µs."""
@@ -434,6 +478,7 @@ class Board:
         if mode == P.TRIGGER_EDGE and self.planes:
             self.streams += 1
             self._held.clear()
+            self._map_clock()
             self._exchange(
                 P.BATCH_START,
                 (self.planes, self.streams % 256),

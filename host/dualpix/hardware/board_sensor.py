@@ -98,6 +98,9 @@ class BoardSensor:
             self.close()
             raise
         self.channels = int(self.board.info["channels"])
+        self._real_clock = parse_board_name(self.board.info["name"]).get("clock") != "emulated"
+        """False for an emulated chip, whose clock runs at the emulator's pace, not the
+        host's: its edge times cannot be held to the frames' showing"""
 
     @property
     def stats(self) -> LinkStats:
@@ -209,13 +212,15 @@ class BoardSensor:
         repeated, self._dropped = dropped != self._dropped, dropped
         first = (frame - self._stream_frame - 1) * planes
         stream = self._stream
+        shown_at = getattr(self._screen, "shown_at", None) if self._real_clock else None
 
         def readings():
             if repeated:
                 self.board.restart_stream()
                 return None
             limit = (self._screen.frames_shown - self._stream_frame) * planes
-            got = self.board.plane_readings(first, len(tags), limit, self.plane_period_us)
+            period = self.plane_period_us
+            got = self.board.plane_readings(first, len(tags), limit, period, shown_at)
             if got is None or self.board.streams != stream:
                 return None
             if self.record:
