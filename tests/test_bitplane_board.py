@@ -38,6 +38,7 @@ def frames_reference(tmp_path_factory):
         "flip@3,drop@5,stall@7:0.4,reset@9,lose@11,dup@12",
         "extra-edge@4",
         "extra-edge@4,replay@0",  # the restart after the extra edge: a count a frame ahead
+        "lose@0",  # the dark reading's batch: shown again, and counted
     ],
 )
 def test_a_bitplane_board_scan_equals_the_frame_by_frame_one(tmp_path, frames_reference, faults):
@@ -70,3 +71,27 @@ def test_plane_readings_that_would_overrun_the_plane_and_a_host_trigger_are_refu
             scan_single_pixel(
                 PLAN, f"serial://{board.path}", PLANES, tmp_path / "h.h5", progress=False
             )
+
+
+def _board_scan(tmp_path, name, noise, **timing):
+    plan = ScanPlan((8, 8), 24, seed=4)
+    with VirtualBoard("camera", make_model(noise)[0], **timing) as board:
+        url = f"serial://{board.path}?{TRIGGERED}"
+        scan_single_pixel(plan, url, PLANES, tmp_path / name, progress=False)
+    with h5py.File(tmp_path / name, "r") as handle:
+        return handle["positive"][()]
+
+
+def test_the_virtual_boards_plane_exposure_sets_the_photons_and_must_fit_the_plane(tmp_path):
+    # a plane's level is its light whatever the exposure; its shot noise follows the photons
+    # the exposure gathers: 100 of 694 us gives several times the noise of the whole period
+    clean = _board_scan(tmp_path, "off.h5", "off", exposure_us=100, dark_us=50)
+    np.testing.assert_array_equal(clean, _board_scan(tmp_path, "o.h5", "off"))
+    short = _board_scan(tmp_path, "short.h5", "realistic", exposure_us=100, dark_us=50)
+    whole = _board_scan(tmp_path, "whole.h5", "realistic")
+    assert np.std(short - clean) > 1.5 * np.std(whole - clean)
+    with VirtualBoard("camera", exposure_us=700) as board, open_projector(PLANES) as projector:
+        projector.place((8, 8))
+        with pytest.raises(DualpixError, match="cannot see screen"):
+            open_sensor(f"serial://{board.path}?{TRIGGERED}", projector)
+        assert "do not fit the plane period of 694.4 us" in board.adc.problem

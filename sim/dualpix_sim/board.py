@@ -114,8 +114,15 @@ class VirtualADC:
         seed: int,
         reader: ScreenReader,
         record: bool = False,
+        exposure_us: float = 0.0,
+        dark_us: float = 0.0,
     ):
         self.bits = model.bits or DEFAULT_BITS
+        self.exposure_us, self.dark_us = exposure_us, dark_us
+        """each plane's light and dark time on a bit-plane screen (0 exposure: the period less
+        the dark time), as ``sim://?exposure_us=&dark_us=``"""
+        self.problem: str | None = None
+        """why the screen cannot be followed (plane times that do not fit its planes)"""
         self.saturation = (1 << self.bits) - 1
         self.model = replace(model, bits=self.bits)
         self.seed = seed
@@ -165,7 +172,18 @@ class VirtualADC:
             self._photodiode = self._view = self.scale = None
         else:
             self._view = _ScreenView(geometry)
-            planes = PlaneTiming(geometry.rate, geometry.planes) if geometry.planes else None
+            planes = None
+            if geometry.planes:
+                try:
+                    planes = PlaneTiming(
+                        geometry.rate, geometry.planes, self.exposure_us, self.dark_us
+                    )
+                except ValueError as error:  # the host's plane rate leaves no room for them
+                    self.problem = f"the virtual board cannot follow the screen: {error}"
+                    self._photodiode = self._view = self.scale = None
+                    self._last_key = self._last_frame = None
+                    return True
+            self.problem = None
             self._photodiode = SimPhotodiode(
                 self.scene, self._view, self.model, self.seed, planes=planes
             )
@@ -384,11 +402,14 @@ class VirtualBoard(ServesFromThread):
         faults: FaultPlan | str | None = None,
         screen: str | None = None,
         record: bool = False,
+        exposure_us: float = 0.0,
+        dark_us: float = 0.0,
     ):
         array = load_scene(scene) if isinstance(scene, str) else np.asarray(scene, np.float64)
         self.screen = screen or new_screen_name()
         self.reader = ScreenReader(self.screen)
-        self.adc = VirtualADC(array, model or PhotodiodeModel(), seed, self.reader, record)
+        model = model or PhotodiodeModel()
+        self.adc = VirtualADC(array, model, seed, self.reader, record, exposure_us, dark_us)
         self.clock = HostClock()
         self.faults = faults if isinstance(faults, FaultPlan) else FaultPlan.parse(faults)
         self.trigger = ScreenTrigger(self.reader, self.adc, self.clock, self.faults)
@@ -441,6 +462,8 @@ class VirtualBoard(ServesFromThread):
         name = f"{BOARD_NAME} screen={self.screen}"
         if self.adc.scale is not None:
             name += f" scale={self.adc.scale!r}"
+        elif self.adc.problem is not None:
+            print(f"dualpix sim serve: {self.adc.problem}", file=sys.stderr, flush=True)
         return name
 
     def _power_on(self) -> None:
@@ -819,12 +842,21 @@ def serve_main(
     bits: int | None = None,
     faults: str | None = None,
     out=None,
+    exposure_us: float = 0.0,
+    dark_us: float = 0.0,
 ) -> int:
     """Run a virtual board until SIGTERM/SIGINT or the parent's exit; the first line on
-    ``out`` (stdout) is the slave path, flushed."""
+    ``out`` (stdout) is the slave path, flushed. ``exposure_us`` and ``dark_us`` are each bit
+    plane's light and dark time, as ``sim://``'s."""
     model, seed = make_model(noise, seed, bits)
     check_link_folder(link)
-    board = VirtualBoard(scene, model, seed, link=link, faults=faults)
+    if exposure_us < 0 or dark_us < 0:
+        raise SimUrlError(
+            f"--exposure-us {exposure_us:g} and --dark-us {dark_us:g} must be 0 or more"
+        )
+    board = VirtualBoard(
+        scene, model, seed, link=link, faults=faults, exposure_us=exposure_us, dark_us=dark_us
+    )
 
     def run(parent: int) -> None:
         announce_port("virtual board", board.open(), link, out or sys.stdout)
@@ -892,8 +924,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--noise", choices=("off", "realistic"), default="off")
     parser.add_argument("--bits", type=int)
     parser.add_argument("--faults")
+    parser.add_argument("--exposure-us", type=float, default=0.0)
+    parser.add_argument("--dark-us", type=float, default=0.0)
     args = parser.parse_args(argv)
-    return serve_main(args.scene, args.link, args.seed, args.noise, args.bits, args.faults)
+    return serve_main(
+        args.scene,
+        args.link,
+        args.seed,
+        args.noise,
+        args.bits,
+        args.faults,
+        exposure_us=args.exposure_us,
+        dark_us=args.dark_us,
+    )
 
 
 if __name__ == "__main__":

@@ -11,22 +11,23 @@ from dualpix.errors import DualpixError
 from dualpix.hardware.interfaces import reads_planes
 
 
-def reference_reading(projector, sensor, grid: np.ndarray, half: str, options) -> np.ndarray:
-    """The dark or flood reading: a blank or lit frame, or the first plane of a packed frame
-    (so it has the exposure, and the photons, of every other plane)."""
+def reference_reading(projector, sensor, grid: np.ndarray, half: str, options):
+    """The dark or flood reading and how many times its frame was shown again: a blank or lit
+    frame, or the first plane of a packed frame (so it has the exposure, and the photons, of
+    every other plane)."""
     if projector.bitplanes:
-        for _ in range(FRAME_ATTEMPTS):
+        for again in range(FRAME_ATTEMPTS):
             projector.show_planes([grid])
             values = sensor.measure_planes([(0, half)])()
             if values is not None:
-                return np.asarray(values[0], dtype=np.float32)
+                return np.asarray(values[0], dtype=np.float32), again
         raise DualpixError(LOST_PLANES)
     if half == "dark":
         projector.blank()
     else:
         projector.show(grid)
     time.sleep(options.wait)
-    return np.asarray(sensor.measure(0, half), dtype=np.float32)
+    return np.asarray(sensor.measure(0, half), dtype=np.float32), 0
 
 
 def projector_mode(projector) -> str:

@@ -291,9 +291,10 @@ def _scan(mode, plan, url, projector_spec, out: Path, options: ScanOptions) -> S
         try:
             check_plane_mode(mode, projector, sensor, setup, options)
             if options.resume:
-                writer = AcquisitionWriter.reopen(out)
+                writer, again = AcquisitionWriter.reopen(out), 0
             else:
-                writer = _create(mode, plan, setup, placement, projector, sensor, out, options)
+                created = _create(mode, plan, setup, placement, projector, sensor, out, options)
+                writer, again = created
             with writer, ProgressBar("scan", options.progress) as bar:
                 resumed_from = (
                     writer.completed + writer.validation_completed + writer.structured_completed
@@ -302,6 +303,7 @@ def _scan(mode, plan, url, projector_spec, out: Path, options: ScanOptions) -> S
                 try:
                     loop = ScanLoop(writer, plan.grid_shape, projector, sensor, options, preview)
                     report = loop.run(bar)
+                    report.remeasured += again  # the dark and flood frames' too
                 finally:
                     if preview is not None:
                         preview.close()
@@ -364,7 +366,8 @@ def _check_room(
 
 def _create(mode, plan: ScanPlan, setup: _Setup, placement, projector, sensor, out, options):
     """Measure dark and flood, then create the file with everything known before the
-    patterns: attributes, all patterns, dark, flood and the simulator's ground truth."""
+    patterns: attributes, all patterns, dark, flood and the simulator's ground truth. Returns
+    the writer and how many times the dark and flood frames were shown again."""
     attrs = {
         "sensor": setup.url,
         "projector": setup.projector_spec,
@@ -376,10 +379,10 @@ def _create(mode, plan: ScanPlan, setup: _Setup, placement, projector, sensor, o
         "wait_ms": options.wait * 1e3,
         **{f"sensor_{k}": v for k, v in sensor.describe().items()},
     }
-    dark = reference_reading(
+    dark, dark_again = reference_reading(
         projector, sensor, np.zeros(plan.grid_shape, np.uint8), "dark", options
     )
-    flood = reference_reading(
+    flood, flood_again = reference_reading(
         projector, sensor, np.ones(plan.grid_shape, np.uint8), "flood", options
     )
     structured = setup.structured
@@ -400,4 +403,4 @@ def _create(mode, plan: ScanPlan, setup: _Setup, placement, projector, sensor, o
     writer.write_dataset("flood", flood)
     for name, value in ground_truth_of(sensor).items():
         writer.write_dataset(f"ground_truth/{name}", value.astype(np.float32))
-    return writer
+    return writer, dark_again + flood_again

@@ -338,6 +338,16 @@ def _build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--noise", choices=("off", "realistic"), default="off", help=NOISE_HELP)
     serve.add_argument("--bits", type=int, help="ADC bits (default: the noise model's, or 16)")
     serve.add_argument("--faults", help="fault plan, e.g. flip@5,late@9 (docs/links.md)")
+    serve.add_argument(
+        "--exposure-us",
+        type=float,
+        default=0.0,
+        help="each bit plane's lit time in us, as sim://?exposure_us= (default: the plane "
+        "period less the dark time)",
+    )
+    serve.add_argument(
+        "--dark-us", type=float, default=0.0, help="each bit plane's dark time in us (default 0)"
+    )
     add_emulated_pico_options(serve)
     serve.set_defaults(json=False)
     add_firmware_parser(commands)
@@ -929,7 +939,16 @@ def _sim(args) -> dict:
     from dualpix_sim.scenes import SceneError
 
     try:
-        serve_main(args.scene, args.link, args.seed, args.noise, args.bits, args.faults)
+        serve_main(
+            args.scene,
+            args.link,
+            args.seed,
+            args.noise,
+            args.bits,
+            args.faults,
+            exposure_us=args.exposure_us,
+            dark_us=args.dark_us,
+        )
     except (SceneError, SimUrlError, FaultSpecError) as error:
         raise DualpixError(str(error)) from None
     return {}

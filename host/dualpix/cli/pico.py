@@ -83,6 +83,11 @@ def serve_emulated_pico(args) -> dict:
 
     if args.bits is not None:
         raise DualpixError("--bits is the virtual board's: the RP2040's ADC has 12 bits")
+    if args.exposure_us or args.dark_us:
+        raise DualpixError(
+            "--exposure-us and --dark-us are the virtual board's: the emulated Pico's planes are "
+            "lit for their whole period"
+        )
     hang = None
     if args.faults:
         match = HANG_FAULT.fullmatch(args.faults)
