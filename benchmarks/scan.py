@@ -30,12 +30,14 @@ the other in the same run:
 Prints a table, then one JSON line. Targets: the engine adds under 1 ms per frame; bit planes
 through sim:// under 12 s, through the virtual board under 20 s; 3,000 readings/s with nothing
 lost; a 10-second bit-plane scan at most 12.5 s and at least 29 dB at photons=20000.
-``--bitplanes`` runs the bit-plane rows alone.
+``--bitplanes`` runs the bit-plane rows alone, ``--link`` the streaming path's two rows (with the
+CPU each side spends per reading).
 """
 
 import argparse
 import json
 import os
+import resource
 import select
 import shutil
 import subprocess
@@ -190,6 +192,49 @@ def _same_measurements(a: Path, b: Path) -> bool:
         return all(np.array_equal(first[n][()], second[n][()]) for n in names)
 
 
+def _link_row(folder: Path, name: str, faults: str | None) -> dict:
+    """One scan through the board's streaming path, with the CPU each side spent per reading
+    (the host's process, and the board's, a child waited for when it stops)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    host = time.process_time()
+    with virtual_board("off", faults) as url:
+        row = _timed(LINK_PLAN, f"{url}?{TRIGGERED_FAST}", FAST, folder / name)
+    host = time.process_time() - host
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    board = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+    readings = 2 * LINK_PLAN.count
+    row["host_cpu_us_per_reading"] = round(1e6 * host / readings, 1)
+    row["board_cpu_us_per_reading"] = round(1e6 * board / readings, 1)
+    row["load"] = [round(x, 2) for x in os.getloadavg()]
+    return row
+
+
+def link_rows(folder: Path) -> dict:
+    """The streaming path at 3,000 edges a second, without and with link faults."""
+    rows = {LINK: _link_row(folder, "v1.h5", None)}
+    faulty = _link_row(folder, "v2.h5", FAULTS)
+    faulty["identical_to_fault_free"] = _same_measurements(folder / "v1.h5", folder / "v2.h5")
+    rows[f"{LINK}, faults"] = faulty
+    return rows
+
+
+def print_link(rows: dict) -> None:
+    print(f"{'path':38} {'readings/s':>11} {'again':>6} {'host CPU us':>12} {'board CPU us':>13}")
+    for name, row in rows.items():
+        if "host_cpu_us_per_reading" in row:
+            print(
+                f"{name:38} {row['readings_per_s']:>11.1f} {row['remeasured']:>6} "
+                f"{row['host_cpu_us_per_reading']:>12.1f} {row['board_cpu_us_per_reading']:>13.1f}"
+            )
+    print("  CPU us: per reading, the host's process and the virtual board's (load at the end of")
+    print(f"  each row: {', '.join(str(row['load']) for row in rows.values() if 'load' in row)})")
+    faulty = rows[f"{LINK}, faults"]
+    print(
+        f"with faults ({FAULTS}): identical to the fault-free scan: "
+        f"{faulty['identical_to_fault_free']}"
+    )
+
+
 def bitplane_rows(folder: Path) -> tuple[dict, dict]:
     """Speed rows and the 10-second quality rows, each mode beside the other."""
     rows: dict[str, dict] = {}
@@ -201,12 +246,7 @@ def bitplane_rows(folder: Path) -> tuple[dict, dict]:
         rows["frames, virtual board"] = _projected(_timed(short, url, FRAMES, folder / "vf.h5"))
         board = f"{url}?{TRIGGERED}"
         rows["bitplanes=24, virtual board"] = _timed(FULL, board, PLANES, folder / "vb.h5")
-        quick = f"{url}?{TRIGGERED_FAST}"
-        rows[LINK] = _timed(LINK_PLAN, quick, FAST, folder / "v1.h5")
-    with virtual_board("off", FAULTS) as url:
-        faulty = _timed(LINK_PLAN, f"{url}?{TRIGGERED_FAST}", FAST, folder / "v2.h5")
-    faulty["identical_to_fault_free"] = _same_measurements(folder / "v1.h5", folder / "v2.h5")
-    rows[f"{LINK}, faults"] = faulty
+    rows.update(link_rows(folder))
     quality: dict[str, dict] = {}
     for photons in ("photons=20000", "default photons"):
         url = "sim://?scene=camera&noise=realistic" + (f"&{photons}" if "=" in photons else "")
@@ -229,11 +269,7 @@ def print_bitplanes(rows: dict, quality: dict) -> None:
         )
     print("* projected from a 300-pattern scan; again: video frames measured again; the 32x32")
     print("  rows scan 6,000 patterns (12,000 plane readings) through the board's streaming path")
-    faulty = rows[f"{LINK}, faults"]
-    print(
-        f"with faults ({FAULTS}): identical to the fault-free scan: "
-        f"{faulty['identical_to_fault_free']}"
-    )
+    print_link(rows)
     print("\n10-second scans of `camera`, default solver")
     print(f"{'scan':34} {'patterns':>9} {'wall s':>8} {'PSNR dB':>8}")
     for name, row in quality.items():
@@ -243,7 +279,17 @@ def print_bitplanes(rows: dict, quality: dict) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--bitplanes", action="store_true", help="the bit-plane rows alone")
-    if parser.parse_args().bitplanes:
+    parser.add_argument("--link", action="store_true", help="the streaming path's rows alone")
+    args = parser.parse_args()
+    if args.link:
+        start = [round(x, 2) for x in os.getloadavg()]
+        with tempfile.TemporaryDirectory() as folder:
+            rows = link_rows(Path(folder))
+        print(f"load average at the start {start}")
+        print_link(rows)
+        print(json.dumps({"benchmark": "scan", "link": rows, "load_start": start}))
+        return
+    if args.bitplanes:
         with tempfile.TemporaryDirectory() as folder:
             rows, quality = bitplane_rows(Path(folder))
         print_bitplanes(rows, quality)

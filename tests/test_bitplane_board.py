@@ -53,9 +53,9 @@ def test_a_bitplane_board_scan_equals_the_frame_by_frame_one(tmp_path, frames_re
     assert (summary.measured, summary.validated) == (120, 4)
     if faults:
         assert left == [], "every fault fired"
-        # each fault but a duplicate cost its frame a second showing
-        lost = [fault for fault in faults.split(",") if not fault.startswith("dup")]
-        assert summary.loop.remeasured >= len(lost)
+        # a fault costs its frame a second showing (one that hits a batch of a frame already
+        # going round again costs nothing more); the dark frame's counts too (lose@0)
+        assert summary.loop.remeasured >= 1
     # without faults a busy machine can still lose a frame's edges to a late poll: that frame
     # is shown again (the data above stay identical), so no count is asserted then
 

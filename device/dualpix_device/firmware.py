@@ -13,8 +13,10 @@
 - clock: ``ticks_us()``, ``ticks_diff(a, b)``, ``ticks_add(t, d)``, ``sleep_us(n)`` (on the
   board: the ``time`` module itself);
 - trigger: ``arm(edge, handler)`` and ``disarm()``, calling ``handler()`` on each edge (from an
-  IRQ; a simulated trigger may pass the edge's tick, ``handler(tick)``), and an optional
-  ``poll()`` that the loop calls each step (a polled pin); or None;
+  IRQ; a simulated trigger may pass the edge's tick, ``handler(tick)``), an optional ``poll()``
+  that the loop calls each step (a polled pin) and an optional ``idle_us()``: how long no edge
+  can come (a simulated trigger that knows, so the plane loop sleeps rather than spins); or
+  None;
 - link: ``read(n) -> bytes`` (at most n bytes that are already there, b"" when none; never
   blocks) and ``write(data)``;
 - watchdog: ``feed()``; or None.
@@ -107,6 +109,7 @@ class Firmware:
         self.saturation = getattr(adc, "saturation", self.adc_max)
         self.sample_rate = getattr(adc, "rate", 0)
         self._poll_trigger = getattr(trigger, "poll", None)
+        self._trigger_idle = getattr(trigger, "idle_us", None)
         self._begin = getattr(adc, "begin", None)
         self._window = getattr(adc, "window", None)
         self._batches = (P.BatchFrame(), P.BatchFrame())
@@ -514,7 +517,8 @@ class Firmware:
                 continue
             if clock.ticks_diff(now, waiting_since) > PLANE_WAIT_US:
                 return self._read_link() or busy
-            clock.sleep_us(PLANE_POLL_US)
+            idle = self._trigger_idle
+            clock.sleep_us(PLANE_POLL_US if idle is None else max(idle(), PLANE_POLL_US))
         return busy
 
     def _plane_reading(self, edges):

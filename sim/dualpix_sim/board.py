@@ -292,6 +292,13 @@ class ScreenTrigger:
         for _ in range(max(pulses, 0) * edges):
             self._handler()
 
+    def idle_us(self) -> int:
+        """How long the firmware may sleep with no edge to miss: to the next queued plane edge,
+        or one poll period while none is queued (a frame may appear at any time)."""
+        if not self._due:
+            return round(TRIGGER_POLL_S * 1e6)
+        return max(0, self.clock.ticks_diff(self._due[0][0], self.clock.ticks_us()))
+
     def _plane_poll(self, shown: int) -> None:
         """Queue the planes of a newly shown frame (once its planes are latched; a frame the
         host was still writing is taken at the next poll), then hand out one due edge."""
@@ -926,17 +933,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--faults")
     parser.add_argument("--exposure-us", type=float, default=0.0)
     parser.add_argument("--dark-us", type=float, default=0.0)
-    args = parser.parse_args(argv)
-    return serve_main(
-        args.scene,
-        args.link,
-        args.seed,
-        args.noise,
-        args.bits,
-        args.faults,
-        exposure_us=args.exposure_us,
-        dark_us=args.dark_us,
-    )
+    return serve_with(parser.parse_args(argv))
+
+
+def serve_with(args) -> int:
+    """``serve_main`` with the options of ``dualpix sim serve`` (an argparse namespace)."""
+    given = (getattr(args, name) for name in ("scene", "link", "seed", "noise", "bits", "faults"))
+    return serve_main(*given, exposure_us=args.exposure_us, dark_us=args.dark_us)
 
 
 if __name__ == "__main__":

@@ -933,22 +933,13 @@ def _sim(args) -> dict:
 
         return serve_emulated_pico(args)
     refuse_emulated_pico_options(args)
-    from dualpix_sim.board import serve_main
+    from dualpix_sim.board import serve_with
     from dualpix_sim.faults import FaultSpecError
     from dualpix_sim.photodiode import SimUrlError
     from dualpix_sim.scenes import SceneError
 
     try:
-        serve_main(
-            args.scene,
-            args.link,
-            args.seed,
-            args.noise,
-            args.bits,
-            args.faults,
-            exposure_us=args.exposure_us,
-            dark_us=args.dark_us,
-        )
+        serve_with(args)
     except (SceneError, SimUrlError, FaultSpecError) as error:
         raise DualpixError(str(error)) from None
     return {}
