@@ -11,7 +11,12 @@ every scan opened at enumeration completes (20 of 20). Times are wall-clock seco
 machine: the emulator runs at a fraction of real time, so a real Pico boots several times
 faster. Prints a table, then one JSON line with every figure.
 
-    python benchmarks/emulated_pico.py [--runs 20]
+``--planes`` instead scans 24 bit planes per 60 Hz frame (694 us planes, in the chip's own
+time) through the plane stream: 192 patterns of 16x16 (17 packed frames), at the hardware
+checklist's window beside a longer one, and counts the frames measured again and the batches
+that said edges were missed (target: none at the checklist's window).
+
+    python benchmarks/emulated_pico.py [--runs 20] [--planes]
 """
 
 import argparse
@@ -23,6 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from dualpix.acquisition import scan as scan_module
 from dualpix.acquisition.scan import ScanPlan, scan_single_pixel
 from dualpix.errors import DualpixError
 from dualpix.hardware.pico_image import firmware_files, firmware_uf2
@@ -68,13 +74,91 @@ def one_run(compiled: bool, folder: Path) -> dict:
         pico.stop()
 
 
+PLANE_PLAN = ScanPlan((16, 16), 192, seed=4)
+PLANE_PROJECTOR = "offscreen?bitplanes=24&clock=60"
+PLANE_WINDOWS = {
+    "checklist": "settle_us=100&integration_us=300&samples=8",
+    "longer": "settle_us=50&integration_us=400&samples=4",
+}
+
+
+def plane_run(window: str, folder: Path) -> dict:
+    """One bit-plane scan through a freshly booted emulated Pico; what its sensor counted."""
+    screen = new_screen_name()
+    uf2 = firmware_uf2(firmware_files(), board_label(screen))
+    pico = EmulatedPico(uf2, "ascent", screen=screen)
+    sensors = []
+    real = scan_module.open_sensor
+
+    def capture(url, projector):
+        sensors.append(real(url, projector))
+        return sensors[-1]
+
+    url = f"serial://{pico.start()}?{window}&trigger=rising&timeout_ms=2000&retries=30"
+    scan_module.open_sensor = capture
+    try:
+        summary = scan_single_pixel(
+            PLANE_PLAN, url, PLANE_PROJECTOR, folder / "planes.h5", overwrite=True, progress=False
+        )
+        result = {
+            "completed": True,
+            "remeasured": summary.loop.remeasured,
+            "dropped_refreshes": summary.frames.dropped,
+        }
+    except DualpixError as error:
+        result = {"completed": False, "remeasured": None, "dropped_refreshes": None}
+        result["error"] = str(error)
+    finally:
+        scan_module.open_sensor = real
+        pico.stop()
+    result["missed_edge_batches"] = sensors[0].board.stats.missed_edges if sensors else None
+    return result
+
+
+def planes_main(runs: int) -> None:
+    start_load = os.getloadavg()
+    results = {name: [] for name in PLANE_WINDOWS}
+    with tempfile.TemporaryDirectory() as scratch:
+        for run in range(runs):
+            for name, window in PLANE_WINDOWS.items():
+                results[name].append(plane_run(window, Path(scratch)))
+                print(f"run {run + 1} {name}: {results[name][-1]}", file=sys.stderr)
+    load = os.getloadavg()
+    print(f"load average {start_load[0]:.2f} at the start, {load[0]:.2f} at the end")
+    print(f"24 planes @ 60 Hz, {PLANE_PLAN.count} patterns of 16x16 per run, chip time")
+    print(f"{'window':44} {'runs':>5} {'completed':>10} {'again':>6} {'missed':>7} {'dropped':>8}")
+    figures = {}
+    for name, rows in results.items():
+        done = [r for r in rows if r["completed"]]
+        row = {
+            "window": PLANE_WINDOWS[name],
+            "runs": len(rows),
+            "completed": len(done),
+            "remeasured": sum(r["remeasured"] for r in done),
+            "missed_edge_batches": sum(r["missed_edge_batches"] or 0 for r in rows),
+            "dropped_refreshes": sum(r["dropped_refreshes"] for r in done),
+        }
+        figures[name] = row
+        print(
+            f"{row['window']:44} {row['runs']:>5} {row['completed']:>10} "
+            f"{row['remeasured']:>6} {row['missed_edge_batches']:>7} {row['dropped_refreshes']:>8}"
+        )
+    print("again: frames measured again; missed: batches that said the firmware missed edges;")
+    print("dropped: the host's 60 Hz refreshes it was late for (each starts the stream again)")
+    print(json.dumps({"load_start": start_load, "load_end": load, "planes": figures}))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=20, help="boots of each kind")
+    parser.add_argument("--planes", action="store_true", help="24 planes @ 60 Hz rows instead")
     args = parser.parse_args()
     reason = missing_reason()
     if reason is not None:
         sys.exit(f"emulated Pico: {reason}")
+    if args.planes:
+        planes_main(args.runs)
+        return
     kinds = {"uf2 (.mpy)": True, "source (.py)": False}
     results = {name: [] for name in kinds}
     start_load = os.getloadavg()
