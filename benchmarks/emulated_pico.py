@@ -28,10 +28,14 @@ import tempfile
 import time
 from pathlib import Path
 
+import h5py
+import numpy as np
+
 from dualpix.acquisition import scan as scan_module
 from dualpix.acquisition.scan import ScanPlan, scan_single_pixel
 from dualpix.errors import DualpixError
 from dualpix.hardware.pico_image import firmware_files, firmware_uf2
+from dualpix_sim.board import VirtualBoard, make_model
 from dualpix_sim.emulated_pico import EmulatedPico, board_label, missing_reason
 from dualpix_sim.screen import new_screen_name
 
@@ -82,8 +86,40 @@ PLANE_WINDOWS = {
 }
 
 
-def plane_run(window: str, folder: Path) -> dict:
-    """One bit-plane scan through a freshly booted emulated Pico; what its sensor counted."""
+PICO_CODES = 4096
+
+
+def plane_reference(folder: Path) -> tuple[dict, float]:
+    """The same bit-plane scan through the virtual board (noise off): its datasets and its
+    ADC step, to tell every emulated run's readings right or shifted."""
+    model, seed = make_model("off", 0)
+    with VirtualBoard("ascent", model, seed) as board:
+        url = f"serial://{board.path}?{PLANE_WINDOWS['checklist']}&trigger=rising"
+        scan_single_pixel(PLANE_PLAN, url, PLANE_PROJECTOR, folder / "ref.h5", progress=False)
+    with h5py.File(folder / "ref.h5", "r") as handle:
+        step = float(handle.attrs["sensor_scale"])  # the virtual board's units per code
+    return _datasets(folder / "ref.h5"), step
+
+
+def _datasets(path: Path) -> dict:
+    with h5py.File(path, "r") as handle:
+        return {name: handle[name][()] for name in ("dark", "flood", "positive", "negative")}
+
+
+def _same_within_steps(path: Path, reference: tuple[dict, float]) -> bool:
+    """Every reading the virtual board's within half a 12-bit plus half a 16-bit step."""
+    want, step = reference
+    got = _datasets(path)
+    scale = step * 2**16 / PICO_CODES
+    return all(
+        np.allclose(got[name] * scale, want[name], rtol=0, atol=(step * 16 + step) / 2)
+        for name in want
+    )
+
+
+def plane_run(window: str, folder: Path, reference) -> dict:
+    """One bit-plane scan through a freshly booted emulated Pico; what its sensor counted and
+    whether every reading is the virtual board's (none shifted)."""
     screen = new_screen_name()
     uf2 = firmware_uf2(firmware_files(), board_label(screen))
     pico = EmulatedPico(uf2, "ascent", screen=screen)
@@ -104,14 +140,16 @@ def plane_run(window: str, folder: Path) -> dict:
             "completed": True,
             "remeasured": summary.loop.remeasured,
             "dropped_refreshes": summary.frames.dropped,
+            "right": _same_within_steps(folder / "planes.h5", reference),
         }
     except DualpixError as error:
-        result = {"completed": False, "remeasured": None, "dropped_refreshes": None}
+        result = {"completed": False, "remeasured": None, "dropped_refreshes": None, "right": None}
         result["error"] = str(error)
     finally:
         scan_module.open_sensor = real
         pico.stop()
     result["missed_edge_batches"] = sensors[0].board.stats.missed_edges if sensors else None
+    result["frames_unseen"] = pico.frames_unseen
     return result
 
 
@@ -119,14 +157,18 @@ def planes_main(runs: int) -> None:
     start_load = os.getloadavg()
     results = {name: [] for name in PLANE_WINDOWS}
     with tempfile.TemporaryDirectory() as scratch:
+        reference = plane_reference(Path(scratch))
         for run in range(runs):
             for name, window in PLANE_WINDOWS.items():
-                results[name].append(plane_run(window, Path(scratch)))
+                results[name].append(plane_run(window, Path(scratch), reference))
                 print(f"run {run + 1} {name}: {results[name][-1]}", file=sys.stderr)
     load = os.getloadavg()
     print(f"load average {start_load[0]:.2f} at the start, {load[0]:.2f} at the end")
     print(f"24 planes @ 60 Hz, {PLANE_PLAN.count} patterns of 16x16 per run, chip time")
-    print(f"{'window':44} {'runs':>5} {'completed':>10} {'again':>6} {'missed':>7} {'dropped':>8}")
+    print(
+        f"{'window':44} {'runs':>5} {'completed':>10} {'again':>6} {'missed':>7} "
+        f"{'dropped':>8} {'unseen':>7} {'right':>6}"
+    )
     figures = {}
     for name, rows in results.items():
         done = [r for r in rows if r["completed"]]
@@ -137,14 +179,20 @@ def planes_main(runs: int) -> None:
             "remeasured": sum(r["remeasured"] for r in done),
             "missed_edge_batches": sum(r["missed_edge_batches"] or 0 for r in rows),
             "dropped_refreshes": sum(r["dropped_refreshes"] for r in done),
+            "frames_unseen": sum(r["frames_unseen"] for r in rows),
+            "right": sum(bool(r["right"]) for r in rows),
         }
         figures[name] = row
         print(
             f"{row['window']:44} {row['runs']:>5} {row['completed']:>10} "
-            f"{row['remeasured']:>6} {row['missed_edge_batches']:>7} {row['dropped_refreshes']:>8}"
+            f"{row['remeasured']:>6} {row['missed_edge_batches']:>7} "
+            f"{row['dropped_refreshes']:>8} {row['frames_unseen']:>7} {row['right']:>6}"
         )
     print("again: frames measured again; missed: batches that said the firmware missed edges;")
-    print("dropped: the host's 60 Hz refreshes it was late for (each starts the stream again)")
+    print("dropped: the host's 60 Hz refreshes it was late for (each starts the stream again);")
+    print("unseen: frames the emulator's side polled too late to play in order (their edges")
+    print("reach the chip at once, so the firmware rightly reports them missed); right: runs")
+    print("whose every reading is the virtual board's within the ADCs' half steps")
     print(json.dumps({"load_start": start_load, "load_end": load, "planes": figures}))
 
 

@@ -146,6 +146,9 @@ class EmulatedPico(ServesFromThread):
         self._frame: int | None = None
         self._planes_played = 0
         """plane edges sent to the chip: the noise of each plane is keyed by its edge"""
+        self.frames_unseen = 0
+        """packed frames replaced on the screen before this side saw them (a late poll): their
+        edges reach the chip at once, and the firmware reports them missed"""
         self._init_serving()
         self._log_thread: threading.Thread | None = None
 
@@ -334,6 +337,7 @@ class EmulatedPico(ServesFromThread):
         first = self._planes_played + unseen
         if self.amplifier.latch_planes(first) != shown:
             return
+        self.frames_unseen += unseen // planes
         volts = []
         for edge in range(first, first + planes):
             self.amplifier.begin(edge, P.HALF_NONE)
