@@ -571,7 +571,10 @@ class Firmware:
 
     def _hand_off(self):
         """The filling batch, if it holds readings, is to be sealed and sent (after the one
-        still being sealed); the other buffer fills next."""
+        still being sealed); the other buffer fills next. Feeds the watchdog: every edge the
+        plane loop takes comes here within a batch, so a loop that never returns to ``step``
+        (edges keep coming, each reading overtaken) is fed too."""
+        self._feed()
         batch = self._batch
         if not batch.count:
             return
@@ -587,7 +590,6 @@ class Firmware:
         self._seal_stage = 0
         self._batch = self._batches[1] if batch is self._batches[0] else self._batches[0]
         self._clear_batch()
-        self._feed()
 
     def _seal_step(self):
         """One of the short steps that finish and send the batch being sealed: stamps, header,

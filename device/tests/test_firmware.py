@@ -643,6 +643,26 @@ def test_plane_readings_go_through_the_adcs_own_window_where_it_has_one():
     eq(board.adc.times[:5], [2130, 2150, 2170, 2190, 2210], "settled, then 20 us apart")
 
 
+def test_a_plane_loop_whose_every_reading_is_overtaken_still_feeds_the_watchdog():
+    board = _plane_board()
+    board.one(P.BATCH_START, 2, (4, 1))
+    left = [40]
+
+    def overtaken(t):
+        if left[0]:
+            left[0] -= 1
+            board.trigger.fire()  # each window runs into the next plane: no reading is kept
+        return 7
+
+    board.adc.source = overtaken
+    fed = board.watchdog.feeds
+    board.trigger.fire()
+    board.fw.step()  # one step: the loop takes every edge while they come
+    eq(board.link.replies(), [], "no reading kept")
+    # 5 samples a reading, each sample another edge: 8 readings overtaken, each fed
+    true(board.watchdog.feeds - fed >= 8, "fed at each overtaken reading")
+
+
 def test_a_partial_batch_goes_out_once_the_edges_stop():
     board = _plane_board()
     board.one(P.BATCH_START, 2, (24, 1))
