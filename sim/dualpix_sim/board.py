@@ -33,7 +33,6 @@ from dualpix_sim.display import PlaneTiming
 from dualpix_sim.faults import (
     ANSWER_FAULTS,
     REQUEST_FAULTS,
-    TRIGGER_FAULTS,
     FaultPlan,
     drop_byte,
     flip_bit,
@@ -115,8 +114,15 @@ class VirtualADC:
         seed: int,
         reader: ScreenReader,
         record: bool = False,
+        exposure_us: float = 0.0,
+        dark_us: float = 0.0,
     ):
         self.bits = model.bits or DEFAULT_BITS
+        self.exposure_us, self.dark_us = exposure_us, dark_us
+        """each plane's light and dark time on a bit-plane screen (0 exposure: the period less
+        the dark time), as ``sim://?exposure_us=&dark_us=``"""
+        self.problem: str | None = None
+        """why the screen cannot be followed (plane times that do not fit its planes)"""
         self.saturation = (1 << self.bits) - 1
         self.model = replace(model, bits=self.bits)
         self.seed = seed
@@ -166,7 +172,18 @@ class VirtualADC:
             self._photodiode = self._view = self.scale = None
         else:
             self._view = _ScreenView(geometry)
-            planes = PlaneTiming(geometry.rate, geometry.planes) if geometry.planes else None
+            planes = None
+            if geometry.planes:
+                try:
+                    planes = PlaneTiming(
+                        geometry.rate, geometry.planes, self.exposure_us, self.dark_us
+                    )
+                except ValueError as error:  # the host's plane rate leaves no room for them
+                    self.problem = f"the virtual board cannot follow the screen: {error}"
+                    self._photodiode = self._view = self.scale = None
+                    self._last_key = self._last_frame = None
+                    return True
+            self.problem = None
             self._photodiode = SimPhotodiode(
                 self.scene, self._view, self.model, self.seed, planes=planes
             )
@@ -201,6 +218,13 @@ class VirtualADC:
     def read(self) -> int:
         return self._code
 
+    def window(self, edge_tick: int, settle_us: int, samples: int, interval_us: int):
+        """A plane reading's samples (the firmware's fast path, as the Pico's machine code):
+        the plane's light is held for the whole plane, so every sample of the window is its
+        code, known at once rather than slept through (on a loaded host a 50 us sleep lasts
+        several times that, longer than a 333 us plane)."""
+        return samples * self._code, self._code
+
 
 class ScreenTrigger:
     """The board's trigger input wired to the projector's frame sync: each frame the host
@@ -221,6 +245,8 @@ class ScreenTrigger:
         self.faults = faults
         self.frames_seen = 0
         """packed frames latched since power-on: what ``extra-edge@N`` counts"""
+        self.armed_on_planes = 0
+        """plane streams armed with a packed frame on the screen: what ``replay@N`` counts"""
         self._handler = None
         self._edge = P.EDGE_RISING
         self._seen: int | None = None
@@ -235,6 +261,20 @@ class ScreenTrigger:
         self._edges = 0
         if self.adc is not None:
             self.adc.forget_planes()
+            if self.adc.planes and self._seen is not None:
+                self._replay_fault()
+
+    def _replay_fault(self) -> None:
+        """``replay@N``: the frame on the screen plays again from its first plane now."""
+        armed, self.armed_on_planes = self.armed_on_planes, self.armed_on_planes + 1
+        if not (self.faults and self.faults.take(("replay",), armed)):
+            return
+        if self.adc.latch_planes(0) is None:
+            return
+        clock, planes = self.clock, self.adc.planes
+        period_us = 1e6 / (self.reader.geometry.rate * planes)
+        now = clock.ticks_us()
+        self._due = [(clock.ticks_add(now, round(i * period_us)), 1) for i in range(planes)]
 
     def disarm(self) -> None:
         self._handler = None
@@ -252,6 +292,13 @@ class ScreenTrigger:
         for _ in range(max(pulses, 0) * edges):
             self._handler()
 
+    def idle_us(self) -> int:
+        """How long the firmware may sleep with no edge to miss: to the next queued plane edge,
+        or one poll period while none is queued (a frame may appear at any time)."""
+        if not self._due:
+            return round(TRIGGER_POLL_S * 1e6)
+        return max(0, self.clock.ticks_diff(self._due[0][0], self.clock.ticks_us()))
+
     def _plane_poll(self, shown: int) -> None:
         """Queue the planes of a newly shown frame (once its planes are latched; a frame the
         host was still writing is taken at the next poll), then hand out one due edge."""
@@ -268,7 +315,7 @@ class ScreenTrigger:
                     self._due.append((now, missed * planes))
                 start = clock.ticks_add(self._due[-1][0], round(period_us)) if self._due else now
                 due = [(clock.ticks_add(start, round(i * period_us)), 1) for i in range(planes)]
-                if self.faults and self.faults.take(TRIGGER_FAULTS, self.frames_seen):
+                if self.faults and self.faults.take(("extra-edge",), self.frames_seen):
                     due.insert(min(7, planes), (clock.ticks_add(start, round(6.5 * period_us)), 1))
                 self.frames_seen += 1
                 self._due += due
@@ -281,19 +328,29 @@ class ScreenTrigger:
 
 
 class _FirmwareLink:
-    """The firmware's link: bytes from the pty (after the fault relay) in, frames out."""
+    """The firmware's link: bytes from the pty (after the fault relay) in, frames out. It moves
+    them itself, as a Pico's USB does in the background, so a firmware that works in a loop
+    (the plane loop) is heard at once; the link of a firmware that was reset is dead."""
 
     def __init__(self, board: "VirtualBoard"):
         self._board = board
 
     def read(self, n: int) -> bytes:
-        rx = self._board._rx
+        board = self._board
+        if board.link is not self:
+            return b""
+        rx = board._rx
+        if not rx:
+            board._pull()
         data = bytes(rx[:n])
         del rx[:n]
         return data
 
     def write(self, data: bytes) -> None:
-        self._board._outbound(bytes(data))
+        board = self._board
+        if board.link is self:
+            board._outbound(bytes(data))
+            board._flush()
 
 
 class ServesFromThread:
@@ -352,17 +409,21 @@ class VirtualBoard(ServesFromThread):
         faults: FaultPlan | str | None = None,
         screen: str | None = None,
         record: bool = False,
+        exposure_us: float = 0.0,
+        dark_us: float = 0.0,
     ):
         array = load_scene(scene) if isinstance(scene, str) else np.asarray(scene, np.float64)
         self.screen = screen or new_screen_name()
         self.reader = ScreenReader(self.screen)
-        self.adc = VirtualADC(array, model or PhotodiodeModel(), seed, self.reader, record)
+        model = model or PhotodiodeModel()
+        self.adc = VirtualADC(array, model, seed, self.reader, record, exposure_us, dark_us)
         self.clock = HostClock()
         self.faults = faults if isinstance(faults, FaultPlan) else FaultPlan.parse(faults)
         self.trigger = ScreenTrigger(self.reader, self.adc, self.clock, self.faults)
         self.link_path = os.fspath(link) if link is not None else None
         self.path: str | None = None
         self.firmware: Firmware | None = None
+        self.link: _FirmwareLink | None = None
         self.boots = 0
         # MEASUREs in and RESULTs out: what fault indices count, while the plan has faults left
         self.measures_in = 0
@@ -408,6 +469,8 @@ class VirtualBoard(ServesFromThread):
         name = f"{BOARD_NAME} screen={self.screen}"
         if self.adc.scale is not None:
             name += f" scale={self.adc.scale!r}"
+        elif self.adc.problem is not None:
+            print(f"dualpix sim serve: {self.adc.problem}", file=sys.stderr, flush=True)
         return name
 
     def _power_on(self) -> None:
@@ -421,8 +484,9 @@ class VirtualBoard(ServesFromThread):
     def _boot(self) -> None:
         """Power on: a fresh firmware (default settings, unconfigured), which sends INFO."""
         self.adc.refresh()
+        self.link = _FirmwareLink(self)
         self.firmware = Firmware(
-            self.adc, self.clock, self.trigger, _FirmwareLink(self), name=self.info_name()
+            self.adc, self.clock, self.trigger, self.link, name=self.info_name()
         )
         self._rx.clear()
         self.boots += 1
@@ -508,13 +572,26 @@ class VirtualBoard(ServesFromThread):
         if data:
             self._inbound(data)
 
+    def _pull(self) -> None:
+        """What the host sent since the serve loop last looked (unless a stall holds it)."""
+        if self._master is not None and time.monotonic() >= self._stall_until:
+            self._read_master()
+            self._follow_screen()
+
+    def _follow_screen(self) -> None:
+        """Before the firmware reads a request: INFO names the screen's scale as it is now, and
+        an armed trigger takes the frame on a newly attached screen as no new one before the
+        answer lets the host show the next."""
+        if self._rx and self.adc.refresh():
+            self.firmware.name = self.info_name()
+            self.trigger.poll()
+
     def _run_firmware(self) -> bool:
         """Step the firmware while it has work (bounded); True if it may have more. What a step
         sends leaves at once, not after the next step has found nothing to do."""
         if self._master is None or self.firmware is None:
             return False
-        if self._rx and self.adc.refresh():
-            self.firmware.name = self.info_name()
+        self._follow_screen()
         for _ in range(STEPS_PER_WAKE):
             busy = self.firmware.step()
             self._flush()
@@ -772,12 +849,21 @@ def serve_main(
     bits: int | None = None,
     faults: str | None = None,
     out=None,
+    exposure_us: float = 0.0,
+    dark_us: float = 0.0,
 ) -> int:
     """Run a virtual board until SIGTERM/SIGINT or the parent's exit; the first line on
-    ``out`` (stdout) is the slave path, flushed."""
+    ``out`` (stdout) is the slave path, flushed. ``exposure_us`` and ``dark_us`` are each bit
+    plane's light and dark time, as ``sim://``'s."""
     model, seed = make_model(noise, seed, bits)
     check_link_folder(link)
-    board = VirtualBoard(scene, model, seed, link=link, faults=faults)
+    if exposure_us < 0 or dark_us < 0:
+        raise SimUrlError(
+            f"--exposure-us {exposure_us:g} and --dark-us {dark_us:g} must be 0 or more"
+        )
+    board = VirtualBoard(
+        scene, model, seed, link=link, faults=faults, exposure_us=exposure_us, dark_us=dark_us
+    )
 
     def run(parent: int) -> None:
         announce_port("virtual board", board.open(), link, out or sys.stdout)
@@ -845,8 +931,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--noise", choices=("off", "realistic"), default="off")
     parser.add_argument("--bits", type=int)
     parser.add_argument("--faults")
-    args = parser.parse_args(argv)
-    return serve_main(args.scene, args.link, args.seed, args.noise, args.bits, args.faults)
+    parser.add_argument("--exposure-us", type=float, default=0.0)
+    parser.add_argument("--dark-us", type=float, default=0.0)
+    return serve_with(parser.parse_args(argv))
+
+
+def serve_with(args) -> int:
+    """``serve_main`` with the options of ``dualpix sim serve`` (an argparse namespace)."""
+    given = (getattr(args, name) for name in ("scene", "link", "seed", "noise", "bits", "faults"))
+    return serve_main(*given, exposure_us=args.exposure_us, dark_us=args.dark_us)
 
 
 if __name__ == "__main__":

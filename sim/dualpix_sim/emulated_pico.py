@@ -81,6 +81,13 @@ PARENT_CHECK_S = 0.5
 _MESSAGE = struct.Struct("<cI")
 
 
+def board_label(screen: str) -> str:
+    """The ``label.txt`` of an emulated Pico's image: the virtual screen its photodiode sees,
+    scale 1 (the host's mean code is the reading), and that its clock is the emulator's, a
+    fraction of real time, so the host does not hold its edge times to its own clock."""
+    return f"screen={screen} scale=1 clock=emulated"
+
+
 def missing_reason() -> str | None:
     """Why the emulated Pico cannot run here (no Node, no rp2040js), or None when it can."""
     if shutil.which("node") is None:
@@ -139,6 +146,9 @@ class EmulatedPico(ServesFromThread):
         self._frame: int | None = None
         self._planes_played = 0
         """plane edges sent to the chip: the noise of each plane is keyed by its edge"""
+        self.frames_unseen = 0
+        """packed frames replaced on the screen before this side saw them (a late poll): their
+        edges reach the chip at once, and the firmware reports them missed"""
         self._init_serving()
         self._log_thread: threading.Thread | None = None
 
@@ -327,6 +337,7 @@ class EmulatedPico(ServesFromThread):
         first = self._planes_played + unseen
         if self.amplifier.latch_planes(first) != shown:
             return
+        self.frames_unseen += unseen // planes
         volts = []
         for edge in range(first, first + planes):
             self.amplifier.begin(edge, P.HALF_NONE)
