@@ -5,9 +5,15 @@ import pytest
 
 from dualpix.patterns import bernoulli_signs
 from dualpix.reconstruction.metrics import psnr
+from dualpix.reconstruction.operators import PatternOperator
 from dualpix.reconstruction.solvers.amp import denoising_amp
 from dualpix.reconstruction.solvers.collaborative import MIN_SIDE, collaborative_filter
+from dualpix.reconstruction.solvers.steps import bernoulli_norm_bound
 from dualpix.reconstruction.solvers.tv import total_variation
+
+
+def rows(signs: np.ndarray) -> PatternOperator:
+    return PatternOperator(np.asarray(signs, np.float32))
 
 
 def texture(size: int = 48) -> np.ndarray:
@@ -51,8 +57,9 @@ def test_amp_recovers_texture_that_tv_smears():
     truth = texture()
     signs = bernoulli_signs(1, truth.shape, round(0.2 * truth.size))
     y = signs @ truth.ravel()
-    found = denoising_amp(signs, y, truth.shape, truth.sum())
-    tv = total_variation(signs, y, truth.shape, np.array([truth.sum()]), tol=1e-5)
+    found = denoising_amp(rows(signs), y, truth.shape, truth.sum())
+    norm = bernoulli_norm_bound(*signs.shape)
+    tv = total_variation(rows(signs), y, truth.shape, norm, np.array([truth.sum()]), tol=1e-5)
     # measured 28.2 dB (AMP, 13 iterations) against 21.9 dB (TV)
     assert psnr(found.image, truth) > 26.0
     assert psnr(found.image, truth) > psnr(tv.image[..., 0], truth) + 4.0
@@ -63,7 +70,9 @@ def test_amp_on_two_threads_gives_the_one_thread_result():
     truth = texture(32)
     signs = bernoulli_signs(5, truth.shape, 300)
     y = signs @ truth.ravel()
-    one, two = (denoising_amp(signs, y, truth.shape, truth.sum(), 5, threads=t) for t in (1, 2))
+    one, two = (
+        denoising_amp(rows(signs), y, truth.shape, truth.sum(), 5, threads=t) for t in (1, 2)
+    )
     np.testing.assert_array_equal(one.image, two.image)
     assert one.iterations == two.iterations
 
@@ -74,7 +83,7 @@ def test_amp_takes_the_mean_from_the_sum_and_repeats_itself_exactly():
     images = []
     for offset in (0.0, 0.5, 0.5):
         scene = truth + offset
-        found = denoising_amp(signs, signs @ scene.ravel(), truth.shape, scene.sum(), 6)
+        found = denoising_amp(rows(signs), signs @ scene.ravel(), truth.shape, scene.sum(), 6)
         images.append(found.image)
     assert images[1].mean() == pytest.approx(truth.mean() + 0.5, abs=5e-3)
     assert images[1].mean() - images[0].mean() == pytest.approx(0.5, abs=5e-3)
@@ -88,7 +97,7 @@ def test_amp_noise_level_settles_at_the_measurement_noise():
     y = signs @ truth.ravel()
     noise = 2.0
     noisy = y + np.random.default_rng(4).normal(0.0, noise, y.shape)
-    found = denoising_amp(signs, noisy, truth.shape, truth.sum())
+    found = denoising_amp(rows(signs), noisy, truth.shape, truth.sum())
     floor = noise / np.sqrt(len(y))
     # measured 1.24 σ/√k, 25.8 dB (32.4 dB noise-free)
     assert floor < found.noise < 1.5 * floor

@@ -10,6 +10,18 @@ from dualpix.reconstruction.solvers.steps import bernoulli_norm_bound
 from dualpix.reconstruction.solvers.tv import total_variation
 
 
+def rows(signs: np.ndarray) -> PatternOperator:
+    """Stored ±1 rows as the solvers take them: float32 products."""
+    return PatternOperator(np.asarray(signs, np.float32))
+
+
+def tv_bernoulli(signs, y, shape, *args, **kwargs):
+    """TV on Bernoulli rows, with their norm bound."""
+    return total_variation(
+        rows(signs), y, shape, bernoulli_norm_bound(*signs.shape), *args, **kwargs
+    )
+
+
 def cartoon(size: int = 32) -> np.ndarray:
     """A piecewise-constant image: the kind TV reconstructs from few measurements."""
     image = np.full((size, size), 0.2)
@@ -30,7 +42,7 @@ def test_tv_recovers_a_cartoon_from_a_quarter_of_the_measurements():
     truth = cartoon()
     signs = bernoulli_signs(1, truth.shape, 256)
     y = signs @ truth.ravel()
-    result = total_variation(
+    result = tv_bernoulli(
         signs, y, truth.shape, np.array([truth.sum()]), tol=1e-6, max_iterations=3000
     )
     error = np.abs(result.image[..., 0] - truth).max()
@@ -41,7 +53,7 @@ def test_tv_keeps_light_non_negative_and_the_measured_sum():
     truth = cartoon()
     signs = bernoulli_signs(2, truth.shape, 100)
     y = signs @ truth.ravel()
-    result = total_variation(signs, y, truth.shape, np.array([truth.sum()]), max_iterations=40)
+    result = tv_bernoulli(signs, y, truth.shape, np.array([truth.sum()]), max_iterations=40)
     assert result.image.min() >= 0.0
     assert result.image.sum() == pytest.approx(truth.sum(), rel=1e-4)
 
@@ -51,7 +63,7 @@ def test_tv_fits_within_the_allowed_residual_and_no_closer_than_needed():
     signs = bernoulli_signs(3, truth.shape, 300)
     y = signs @ truth.ravel()
     radius = 0.05 * np.linalg.norm(y)
-    result = total_variation(signs, y, truth.shape, None, np.array([radius]), 2000, 1e-6)
+    result = tv_bernoulli(signs, y, truth.shape, None, np.array([radius]), 2000, 1e-6)
     residual = np.linalg.norm(signs @ result.image.ravel() - y)
     assert 0.9 * radius < residual < 1.02 * radius
 
@@ -60,7 +72,7 @@ def test_tv_solves_channels_jointly_and_identically_when_they_agree():
     truth = cartoon()
     signs = bernoulli_signs(4, truth.shape, 300)
     y = signs @ truth.ravel()
-    both = total_variation(
+    both = tv_bernoulli(
         signs,
         np.stack([y, 0.5 * y], 1),
         truth.shape,

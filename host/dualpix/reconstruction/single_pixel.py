@@ -31,16 +31,24 @@ from dualpix.errors import DualpixError
 from dualpix.io.acquisition_file import Acquisition
 from dualpix.reconstruction.backend import Products, fixed_products
 from dualpix.reconstruction.noise import differential_noise
-from dualpix.reconstruction.operators import ANALYSIS_CHUNK, BASES, make_basis
+from dualpix.reconstruction.operators import (
+    ANALYSIS_CHUNK,
+    BASES,
+    LinearOperator,
+    PatternOperator,
+    make_basis,
+)
 from dualpix.reconstruction.solvers import omp, romp
 from dualpix.reconstruction.solvers.amp import MAX_ITERATIONS as AMP_MAX_ITERATIONS
 from dualpix.reconstruction.solvers.amp import denoising_amp
 from dualpix.reconstruction.solvers.collaborative import MIN_SIDE
 from dualpix.reconstruction.solvers.fista import fista
-from dualpix.reconstruction.solvers.steps import bernoulli_norm_bound
+from dualpix.reconstruction.solvers.linear import orthogonal_inverse
+from dualpix.reconstruction.solvers.steps import bernoulli_norm_bound, orthogonal_rows_norm
 from dualpix.reconstruction.solvers.tv import total_variation
 
-SOLVERS = ("tv", "amp", "fista", "romp", "omp")
+SOLVERS = ("tv", "amp", "fista", "romp", "omp", "linear")
+HADAMARD_FAMILIES = ("hadamard", "hadamard-scrambled", "hadamard-vd")
 WAVELET_SOLVERS = ("fista", "romp", "omp")
 DEFAULT_BASIS = "db8"
 TV_NOISE_SHARE = 0.8
@@ -106,8 +114,10 @@ class SinglePixelResult:
 class Channels:
     """What the solvers need from one or more scans taken with the same patterns."""
 
-    signs: np.ndarray
-    """(k, n) ±1, float32"""
+    patterns: LinearOperator
+    """S (k, n), float32 products: the stored ±1 rows for Bernoulli scans, the fast
+    transform for Hadamard families"""
+    family: str
     differential: np.ndarray
     """(k, channels) y₊ − y₋"""
     noise: np.ndarray
@@ -125,7 +135,19 @@ class Channels:
         side in the files' order."""
         values = [_channel_values(acquisition) for acquisition in acquisitions]
         y, noise, total = (np.concatenate(parts, axis=-1) for parts in zip(*values, strict=True))
-        return cls(acquisitions[0].signs(np.float32), y, noise, total)
+        patterns, family = _pattern_operator(acquisitions[0])
+        return cls(patterns, family, y, noise, total)
+
+    @property
+    def orthogonal(self) -> bool:
+        """Rows of a Hadamard matrix: S Sᵀ = n I."""
+        return self.family in HADAMARD_FAMILIES
+
+    @property
+    def norm(self) -> float:
+        """||S|| (Hadamard rows) or a bound on it (Bernoulli rows)."""
+        k, n = self.patterns.shape
+        return orthogonal_rows_norm(n) if self.orthogonal else bernoulli_norm_bound(k, n)
 
     def residual_norms(self, tol: float | None, share: float = 1.0) -> np.ndarray:
         """The residual each channel may leave: tol ||y||, or by default ``share`` √k σ (its
@@ -177,12 +199,14 @@ def _solve_groups(
 ) -> SinglePixelResult:
     """Each group of channels by the chosen solver, as one image (BLAS on one thread; the
     large products in fixed blocks on ``products``' threads)."""
-    solve = {"tv": _solve_tv, "amp": _solve_amp}.get(settings.solver, _solve_wavelet)
+    solve = {"tv": _solve_tv, "amp": _solve_amp, "linear": _solve_linear}.get(
+        settings.solver, _solve_wavelet
+    )
     solved = [solve(channels, shape, settings, products) for channels in groups]
     image = np.concatenate([part.image for part in solved], axis=-1)
     if image.shape[-1] == 1:
         image = image[..., 0]
-    patterns = min(len(channels.signs) for channels in groups)
+    patterns = min(channels.patterns.shape[0] for channels in groups)
     return SinglePixelResult(
         image.astype(np.float32),
         patterns,
@@ -197,13 +221,13 @@ def _solve_tv(
 ):
     """All channels at once: one vectorial TV keeps their edges aligned."""
     solved = total_variation(
-        channels.signs,
+        _on_threads(channels.patterns, products),
         channels.differential,
         shape,
+        channels.norm,
         channels.total,
         channels.residual_norms(settings.tol, TV_NOISE_SHARE),
         settings.max_iterations or 300,
-        matmul=products.matmul,
     )
     count = solved.image.shape[-1]
     return _Solved(solved.image, [solved.iterations] * count, [solved.stopped] * count)
@@ -217,7 +241,7 @@ def _solve_amp(
     measurements'); the idle cores run the two denoiser calls of an iteration."""
     found = [
         denoising_amp(
-            channels.signs,
+            channels.patterns,
             channels.differential[:, c],
             shape,
             float(channels.total[c]),
@@ -233,12 +257,26 @@ def _solve_amp(
     )
 
 
+def _solve_linear(
+    channels: Channels, shape: tuple[int, int], settings: SinglePixelSettings, products: Products
+):
+    """All channels in one product: the least-squares image of Hadamard rows."""
+    if not channels.orthogonal:
+        raise DualpixError(
+            f"--solver linear needs Hadamard patterns, not {channels.family!r}: "
+            "rescan with --pattern-family hadamard or use --solver tv"
+        )
+    image = orthogonal_inverse(channels.patterns, channels.differential, channels.total)
+    count = channels.differential.shape[1]
+    return _Solved(image.reshape(*shape, count), [1] * count, ["exact"] * count)
+
+
 def _solve_wavelet(
     channels: Channels, shape: tuple[int, int], settings: SinglePixelSettings, products: Products
 ):
     """Each channel in turn on one system A, formed once."""
     basis = make_basis(settings.wavelet, shape, settings.level)
-    A = _wavelet_system(channels.signs, basis, products)
+    A = _wavelet_system(channels.patterns.matrix, basis, products)
     allowed = channels.residual_norms(settings.tol)
     images, iterations, stopped, sparsity = [], [], [], None
     for c in range(channels.differential.shape[1]):
@@ -261,6 +299,34 @@ def _same_patterns(acquisitions: Sequence[Acquisition]) -> list[Channels]:
         else:
             runs.append([acquisition])
     return [Channels.from_acquisitions(run) for run in runs]
+
+
+def _pattern_operator(acquisition: Acquisition) -> tuple[LinearOperator, str]:
+    """S for the scan's pattern family, and the family's name."""
+    return PatternOperator(acquisition.signs(np.float32)), "bernoulli"
+
+
+class _ThreadedRows(LinearOperator):
+    """Stored ±1 rows whose products run in fixed blocks on the idle cores (the same bits on
+    any number of them)."""
+
+    def __init__(self, matrix: np.ndarray, products: Products):
+        self.matrix = matrix
+        self.shape = matrix.shape
+        self._matmul = products.matmul
+
+    def forward(self, x: np.ndarray) -> np.ndarray:
+        return self._matmul(self.matrix, x)
+
+    def adjoint(self, y: np.ndarray) -> np.ndarray:
+        return self._matmul(self.matrix.T, y)
+
+
+def _on_threads(patterns: LinearOperator, products: Products) -> LinearOperator:
+    """Stored rows on ``products``' threads; fast transforms as they are."""
+    if isinstance(patterns, PatternOperator):
+        return _ThreadedRows(patterns.matrix, products)
+    return patterns
 
 
 def _channel_values(acquisition: Acquisition) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dualpix.reconstruction.operators import LinearOperator
 from dualpix.reconstruction.solvers.collaborative import collaborative_filter
 
 MAX_ITERATIONS = 15
@@ -44,7 +45,7 @@ class AMPResult:
 
 
 def denoising_amp(
-    signs: np.ndarray,
+    patterns: LinearOperator,
     measurements: np.ndarray,
     image_shape: tuple[int, int],
     total: float,
@@ -53,17 +54,18 @@ def denoising_amp(
     seed: int = 0,
     threads: int = 1,
 ) -> AMPResult:
-    """The image x (``image_shape``) with S x = ``measurements`` (k,) and Σx = ``total``.
+    """The image x (``image_shape``) with S x = ``measurements`` (k,) and Σx = ``total``, S
+    given by ``patterns`` (random-like rows: Bernoulli or scrambled Hadamard).
 
     Returns the estimate whose pseudo-image was least noisy; stops once that noise level has
     not fallen by 1 % in ``PATIENCE`` iterations (the noise floor or a fixed point). With 2
     ``threads`` the probed and unprobed denoiser calls run at once (the same result).
     """
-    S = np.asarray(signs, dtype=np.float32)
-    k, n = S.shape
+    k, n = patterns.shape
     scale = np.float32(1.0 / np.sqrt(k))  # A = S / √k has unit columns
     mean = np.float32(total / n)
-    data = scale * (np.asarray(measurements, np.float32) - mean * S.sum(axis=1))
+    row_sums = patterns.forward(np.ones(n, np.float32))  # integers: exact in any order
+    data = scale * (np.asarray(measurements, np.float32) - mean * row_sums)
     rng = np.random.default_rng(seed)
     x = np.zeros(n, np.float32)
     z = data.copy()
@@ -74,7 +76,7 @@ def denoising_amp(
     with ThreadPoolExecutor(max(1, min(threads, 2))) as pool:
         while iterations < max_iterations:
             iterations += 1
-            pseudo = x + scale * (S.T @ z)
+            pseudo = x + scale * patterns.adjoint(z)
             sigma = float(np.linalg.norm(z) * scale)
             image = (pseudo + mean).reshape(image_shape)
             step = PROBE_STEP * float(np.abs(pseudo).max()) or 1.0
@@ -92,7 +94,7 @@ def denoising_amp(
                 break
             divergence = float(probe @ (moved - denoised)) / step
             x = denoised - mean
-            z = data - scale * (S @ x) + z * np.float32(divergence / k)
+            z = data - scale * patterns.forward(x) + z * np.float32(divergence / k)
     sigma, denoised = best
     image = np.maximum(denoised, 0.0).reshape(image_shape).astype(np.float32)
     return AMPResult(image, iterations, sigma, stopped)

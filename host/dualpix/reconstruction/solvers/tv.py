@@ -9,15 +9,15 @@ Chambolle and Pock, over-relaxed, on
 
 for every channel c. The measured flood sum fixes the mean the ±1 rows cannot see; light is
 never negative. The channels share one vectorial TV, so a colour image keeps its edges aligned.
-Each iteration costs one product with S and one with Sᵀ.
+Each iteration costs one product with S and one with Sᵀ, through the pattern family's
+operator (a dense matrix for Bernoulli rows, fast transforms for Hadamard rows).
 """
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from dualpix.reconstruction.solvers.steps import bernoulli_norm_bound
+from dualpix.reconstruction.operators import LinearOperator
 
 STEP_RATIO = 0.07
 """primal over dual step (times ||K||): the fastest to converge (measured: docs/performance.md,
@@ -38,28 +38,27 @@ class TVResult:
 
 
 def total_variation(
-    signs: np.ndarray,
+    patterns: LinearOperator,
     measurements: np.ndarray,
     image_shape: tuple[int, int],
+    norm: float,
     mean: np.ndarray | None = None,
     radius: np.ndarray | None = None,
     max_iterations: int = 300,
     tol: float = 1e-3,
-    matmul: Callable[[np.ndarray, np.ndarray], np.ndarray] = np.matmul,
 ) -> TVResult:
-    """Solve the problem above for ``measurements`` (k, channels) taken with ``signs`` (k, n).
+    """Solve the problem above for ``measurements`` (k, channels) taken with ``patterns`` (S,
+    k x n, float32 products; ``norm`` at least ||S||, ``solvers.steps``).
 
     ``mean`` is Σx per channel (None: unconstrained); ``radius`` is the allowed residual norm
     per channel (None: fit exactly). Stops when an iteration changes the image by less than
-    ``tol`` relative to its norm. ``matmul`` computes the products with S and Sᵀ
-    (``backend.Products.matmul``: the same bits on any number of threads).
+    ``tol`` relative to its norm.
     """
-    S = np.asarray(signs, dtype=np.float32)
-    y = np.asarray(measurements, dtype=np.float32).reshape(len(S), -1)
+    y = np.asarray(measurements, dtype=np.float32).reshape(patterns.shape[0], -1)
     channels = y.shape[1]
     h, w = image_shape
     radius = np.zeros(channels) if radius is None else np.asarray(radius, float).reshape(-1)
-    scale = np.float32(np.sqrt(8.0) / bernoulli_norm_bound(*S.shape))
+    scale = np.float32(np.sqrt(8.0) / norm)
     tau = np.float32(STEP_RATIO / 4.0)
     sigma = np.float32(1.0 / (4.0 * STEP_RATIO))
     target = scale * y
@@ -71,12 +70,12 @@ def total_variation(
     while iteration < max_iterations:
         iteration += 1
         image = x.reshape(h, w, channels)
-        data_step = dual_data + sigma * (scale * matmul(S, x))
+        data_step = dual_data + sigma * (scale * patterns.forward(x))
         new_data = data_step - sigma * _project_balls(data_step / sigma, target, scale * radius)
         new_grad = _unit_ball(dual_grad + sigma * _gradient(image))
         extrapolated_data = 2.0 * new_data - dual_data
         extrapolated_grad = 2.0 * new_grad - dual_grad
-        descent = scale * matmul(S.T, extrapolated_data) + _gradient_adjoint(
+        descent = scale * patterns.adjoint(extrapolated_data) + _gradient_adjoint(
             extrapolated_grad
         ).reshape(h * w, channels)
         new_x = _feasible(x - tau * descent, mean)
