@@ -49,6 +49,8 @@ from dualpix.reconstruction.solvers.tv import total_variation
 
 SOLVERS = ("tv", "amp", "fista", "romp", "omp", "linear")
 HADAMARD_FAMILIES = ("hadamard", "hadamard-scrambled", "hadamard-vd")
+ORDERED_FAMILIES = ("hadamard", "hadamard-vd")
+"""families whose rows start at the lowest sequencies: structured, not random-like"""
 WAVELET_SOLVERS = ("fista", "romp", "omp")
 DEFAULT_BASIS = "db8"
 TV_NOISE_SHARE = 0.8
@@ -239,6 +241,11 @@ def _solve_amp(
     """Each channel in turn. BLAS on one thread (as for every solver): AMP amplifies the last
     bits that a threaded sum order changes (measured: docs/performance.md, 'Design
     measurements'); the idle cores run the two denoiser calls of an iteration."""
+    if channels.family in ORDERED_FAMILIES:
+        raise DualpixError(
+            f"--solver amp needs random-like rows (bernoulli, hadamard-scrambled), not "
+            f"{channels.family!r}: its noise model fails on ordered rows; use --solver tv"
+        )
     found = [
         denoising_amp(
             channels.patterns,
@@ -276,13 +283,16 @@ def _solve_wavelet(
 ):
     """Each channel in turn on one system A, formed once."""
     basis = make_basis(settings.wavelet, shape, settings.level)
-    A = _wavelet_system(channels.patterns.matrix, basis, products)
+    if channels.orthogonal:
+        A: np.ndarray | LinearOperator = _SummedSystem(channels.patterns, basis)
+    else:
+        A = _wavelet_system(channels.patterns.matrix, basis, products)
     allowed = channels.residual_norms(settings.tol)
     images, iterations, stopped, sparsity = [], [], [], None
     for c in range(channels.differential.shape[1]):
         values = np.append(channels.differential[:, c], channels.total[c]).astype(np.float32)
         coefficients, count, reason, sparsity = _wavelet_solve(
-            A, values, float(allowed[c]), settings, products
+            A, values, float(allowed[c]), settings, products, channels.norm
         )
         images.append(basis.adjoint(coefficients).reshape(shape))
         iterations.append(count)
@@ -348,6 +358,25 @@ def _channel_values(acquisition: Acquisition) -> tuple[np.ndarray, np.ndarray, n
     return y.reshape(k, -1), noise, total
 
 
+class _SummedSystem(LinearOperator):
+    """A = [S Ψᵀ; 1ᵀ Ψᵀ] applied through S's fast transform, never formed: the Hadamard
+    families' counterpart of ``_wavelet_system``."""
+
+    def __init__(self, patterns: LinearOperator, basis):
+        self.patterns = patterns
+        self.basis = basis
+        k, n = patterns.shape
+        self.shape = (k + 1, n)
+
+    def forward(self, x: np.ndarray) -> np.ndarray:
+        image = self.basis.adjoint(x)
+        return np.concatenate([self.patterns.forward(image), image.sum(axis=0, keepdims=True)])
+
+    def adjoint(self, y: np.ndarray) -> np.ndarray:
+        k = self.shape[0] - 1
+        return self.basis.forward(self.patterns.adjoint(y[:k]) + y[k])
+
+
 def _wavelet_system(signs: np.ndarray, basis, products: Products) -> np.ndarray:
     """A = [S Ψᵀ; 1ᵀ Ψᵀ]: the patterns in the basis, and the sum of the image as one more row.
 
@@ -364,14 +393,26 @@ def _wavelet_system(signs: np.ndarray, basis, products: Products) -> np.ndarray:
     return A
 
 
-def _wavelet_solve(A: np.ndarray, values: np.ndarray, allowed: float, settings, products: Products):
-    """One channel's coefficients from ``values`` = [y; Σx], leaving a residual of ``allowed``."""
-    k = len(A) - 1
+def _wavelet_solve(
+    A: np.ndarray | LinearOperator,
+    values: np.ndarray,
+    allowed: float,
+    settings: SinglePixelSettings,
+    products: Products,
+    norm: float,
+):
+    """One channel's coefficients from ``values`` = [y; Σx], leaving a residual of ``allowed``
+    (``norm``: ||S|| or its bound)."""
+    k = A.shape[0] - 1
     if settings.solver == "fista":
-        lipschitz = bernoulli_norm_bound(k, A.shape[1]) ** 2 + float(A[k] @ A[k])
+        if isinstance(A, LinearOperator):
+            # Hadamard rows other than the all-ones one, and the sum's row: orthogonal, norm √n
+            operator, lipschitz = A, norm**2
+        else:
+            operator, lipschitz = _ThreadedRows(A, products), norm**2 + float(A[k] @ A[k])
         solved = fista(
-            lambda x: products.matmul(A, x),
-            lambda r: products.matmul(A.T, r),
+            operator.forward,
+            operator.adjoint,
             lipschitz,
             values,
             allowed / np.sqrt(k),

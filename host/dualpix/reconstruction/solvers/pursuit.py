@@ -4,6 +4,8 @@ Each iteration correlates the residual with every column (one product with Aᵀ)
 selection rule, extends the (inverse) Cholesky factor of the support's Gram matrix by a block (no
 least squares solved afresh) and updates the residual. OMP is the rule "the single largest
 correlation"; ROMP is "the comparable group of maximal energy" (Needell and Vershynin).
+A is a matrix or a ``LinearOperator`` that is never formed (fast transforms): then the
+correlations are its adjoint and the support's columns its images of unit vectors.
 """
 
 from collections.abc import Callable
@@ -12,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dualpix.errors import DualpixError
+from dualpix.reconstruction.operators import LinearOperator
 
 Selector = Callable[[np.ndarray, int], np.ndarray]
 Matmul = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -53,7 +56,7 @@ def comparable_group(magnitudes: np.ndarray, cap: int | None = None) -> np.ndarr
 
 
 def romp(
-    A: np.ndarray,
+    A: "np.ndarray | LinearOperator",
     y: np.ndarray,
     sparsity: int,
     group_cap: int | None = None,
@@ -83,7 +86,7 @@ def romp(
 
 
 def omp(
-    A: np.ndarray,
+    A: "np.ndarray | LinearOperator",
     y: np.ndarray,
     sparsity: int,
     max_iterations: int | None = None,
@@ -101,7 +104,7 @@ def omp(
 
 
 def _pursue(
-    A: np.ndarray,
+    A: "np.ndarray | LinearOperator",
     y: np.ndarray,
     sparsity: int,
     select: Selector,
@@ -110,19 +113,19 @@ def _pursue(
     matmul: Matmul = np.matmul,
 ) -> PursuitResult:
     """The shared engine; ``select(|Aᵀr| with the support zeroed, room left)`` picks new atoms."""
-    A = np.asarray(A)
-    if A.dtype not in (np.float32, np.float64):
-        A = A.astype(np.float64)
+    atoms = _ImplicitAtoms(A) if isinstance(A, LinearOperator) else _MatrixAtoms(A, matmul)
     y = np.asarray(y, dtype=np.float64)
-    k, n = A.shape
+    k, n = atoms.shape
     if y.shape != (k,):
-        raise DualpixError(f"measurements have shape {y.shape}, expected ({k},) for A {A.shape}")
+        raise DualpixError(
+            f"measurements have shape {y.shape}, expected ({k},) for A {atoms.shape}"
+        )
     if not np.all(np.isfinite(y)):
         raise DualpixError("measurements contain NaN or infinity; remove or remeasure those")
     sparsity = int(min(sparsity, n, k))
     if sparsity < 1:
         raise DualpixError("the sparsity budget must be at least 1")
-    factor = _GramCholesky(A, sparsity, matmul)
+    factor = _GramCholesky(atoms, sparsity, matmul)
     residual = y.copy()
     y_norm = float(np.linalg.norm(y))
     coefficients = np.empty(0)
@@ -135,7 +138,7 @@ def _pursue(
         if max_iterations is not None and iterations >= max_iterations:
             stopped = "iterations"
             break
-        correlations = np.abs(matmul(A.T, residual.astype(A.dtype, copy=False))).astype(np.float64)
+        correlations = np.abs(atoms.correlate(residual)).astype(np.float64)
         correlations[factor.support] = 0.0
         chosen = select(correlations, sparsity - factor.size)
         iterations += 1
@@ -143,11 +146,45 @@ def _pursue(
             stopped = "no-correlation"
             break
         coefficients = factor.solve()
-        residual = y - matmul(factor.columns, coefficients.astype(A.dtype, copy=False))
+        residual = y - matmul(factor.columns, coefficients.astype(atoms.dtype, copy=False))
     support = factor.support.copy()
     result = np.zeros(n)
     result[support] = coefficients
     return PursuitResult(result, support, iterations, float(np.linalg.norm(residual)), stopped)
+
+
+class _MatrixAtoms:
+    """The columns of a matrix A, correlated by ``matmul``."""
+
+    def __init__(self, A: np.ndarray, matmul: Matmul):
+        A = np.asarray(A)
+        self._A = A if A.dtype in (np.float32, np.float64) else A.astype(np.float64)
+        self._matmul = matmul
+        self.shape, self.dtype = self._A.shape, self._A.dtype
+
+    def correlate(self, residual: np.ndarray) -> np.ndarray:
+        return self._matmul(self._A.T, residual.astype(self.dtype, copy=False))
+
+    def columns(self, indices: np.ndarray) -> np.ndarray:
+        return self._A[:, indices]
+
+
+class _ImplicitAtoms:
+    """The columns of an operator: Aᵀ r by its adjoint, A eⱼ by its forward map."""
+
+    dtype = np.dtype(np.float64)
+
+    def __init__(self, A: LinearOperator):
+        self._A = A
+        self.shape = A.shape
+
+    def correlate(self, residual: np.ndarray) -> np.ndarray:
+        return self._A.adjoint(residual)
+
+    def columns(self, indices: np.ndarray) -> np.ndarray:
+        units = np.zeros((self.shape[1], len(indices)))
+        units[indices, np.arange(len(indices))] = 1.0
+        return self._A.forward(units)
 
 
 class _GramCholesky:
@@ -159,10 +196,10 @@ class _GramCholesky:
     conditioned, and dependent columns are caught by their pivots before W is formed.
     """
 
-    def __init__(self, A: np.ndarray, capacity: int, matmul: Matmul = np.matmul):
-        self._A = A
+    def __init__(self, atoms: "_MatrixAtoms | _ImplicitAtoms", capacity: int, matmul: Matmul):
+        self._atoms = atoms
         self._matmul = matmul
-        self._columns = np.empty((A.shape[0], capacity), dtype=A.dtype, order="F")
+        self._columns = np.empty((atoms.shape[0], capacity), dtype=atoms.dtype, order="F")
         self._inverse = np.zeros((capacity, capacity))
         self._projection = np.empty(capacity)
         self._support = np.empty(capacity, dtype=np.intp)
@@ -179,7 +216,7 @@ class _GramCholesky:
     def extend(self, indices: np.ndarray, y: np.ndarray) -> bool:
         """Add columns; those numerically dependent on the support are left out. Any added?"""
         s, m = self.size, len(indices)
-        self._columns[:, s : s + m] = self._A[:, indices]
+        self._columns[:, s : s + m] = self._atoms.columns(indices)
         columns = self._columns[:, : s + m]
         products = self._matmul(columns.T, columns[:, s:]).astype(np.float64)
         cross, gram = products[:s], products[s:]
