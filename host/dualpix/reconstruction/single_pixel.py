@@ -2,17 +2,28 @@
 
 Every solver also uses what the ±1 rows cannot see: the flood sum y₊ + y₋ of each pattern is
 1ᵀx plus twice the dark level, so its mean over all patterns (less twice the dark reading where
-one was taken) measures the image's sum to within σ/√k. Solvers:
+one was taken) measures the image's sum to within σ/√k. S comes from the scan's pattern family:
+the stored rows for Bernoulli scans, the fast Walsh-Hadamard transform for the Hadamard
+families (never a dense k x n matrix). Solvers:
 
-- ``tv`` (default): minimal total variation, non-negative, exact sum (``solvers.tv``);
-  quick, which is why it is the default.
+- ``tv`` (default, every family): minimal total variation, non-negative, exact sum
+  (``solvers.tv``); quick, which is why it is the default. On the lowest-sequency Hadamard rows
+  it is the best solver measured (noise-free and at 60 dB SNR) and takes a fraction of a second
+  through the transform.
 - ``amp``: denoising AMP with a collaborative (block-matching) filter (``solvers.amp``):
-  the best on natural images, textured ones above all, but much slower than TV (measured:
-  docs/performance.md, 'Design measurements').
+  the best on natural images, textured ones above all, but much slower than TV. Its noise
+  model needs random-like rows (Bernoulli, scrambled Hadamard): on ordered Hadamard rows it
+  diverges (measured), so it is refused there.
+- ``linear``: Hadamard families only, the least-squares image (Sᵀy + Σx) / n
+  (``solvers.linear``): exact with every row, the low-passed image from the lowest rows, in
+  one transform; a quick look, several dB below TV.
 - ``romp`` / ``omp``: the paper's greedy pursuits in a wavelet basis (Fig. 7: DB8, k/5 terms),
   stopping once they fit the measurements to their own noise level. ROMP's group cap defaults
   to 1/20 of the budget (about 20 iterations; the paper's 15 is for transport pixels).
 - ``fista``: l1 in a wavelet basis with λ from the noise level (``solvers.fista``).
+
+Measurements behind these choices: docs/performance.md ('Single-pixel quality', 'Design
+measurements').
 
 Several files are the channel passes of one colour scan (R, G, B); channels measured with the
 same patterns are solved jointly (one vectorial TV keeps their edges aligned).
