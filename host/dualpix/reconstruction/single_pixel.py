@@ -40,11 +40,14 @@ import numpy as np
 
 from dualpix.errors import DualpixError
 from dualpix.io.acquisition_file import Acquisition
+from dualpix.patterns import PatternSet
+from dualpix.patterns.families import ORDERED
 from dualpix.reconstruction.backend import Products, fixed_products
 from dualpix.reconstruction.noise import differential_noise
 from dualpix.reconstruction.operators import (
     ANALYSIS_CHUNK,
     BASES,
+    HadamardOperator,
     LinearOperator,
     PatternOperator,
     make_basis,
@@ -59,9 +62,6 @@ from dualpix.reconstruction.solvers.steps import bernoulli_norm_bound, orthogona
 from dualpix.reconstruction.solvers.tv import total_variation
 
 SOLVERS = ("tv", "amp", "fista", "romp", "omp", "linear")
-HADAMARD_FAMILIES = ("hadamard", "hadamard-scrambled", "hadamard-vd")
-ORDERED_FAMILIES = ("hadamard", "hadamard-vd")
-"""families whose rows start at the lowest sequencies: structured, not random-like"""
 WAVELET_SOLVERS = ("fista", "romp", "omp")
 DEFAULT_BASIS = "db8"
 TV_NOISE_SHARE = 0.8
@@ -128,8 +128,8 @@ class Channels:
     """What the solvers need from one or more scans taken with the same patterns."""
 
     patterns: LinearOperator
-    """S (k, n), float32 products: the stored ±1 rows for Bernoulli scans, the fast
-    transform for Hadamard families"""
+    """S (k, n), float32 products: the stored ±1 rows (``PatternOperator``), or for the
+    Hadamard families the fast transform (``HadamardOperator``)"""
     family: str
     differential: np.ndarray
     """(k, channels) y₊ − y₋"""
@@ -152,15 +152,22 @@ class Channels:
         return cls(patterns, family, y, noise, total)
 
     @property
+    def fast(self) -> bool:
+        """S applied by the Walsh-Hadamard transform, never formed."""
+        return isinstance(self.patterns, HadamardOperator)
+
+    @property
     def orthogonal(self) -> bool:
-        """Rows of a Hadamard matrix: S Sᵀ = n I."""
-        return self.family in HADAMARD_FAMILIES
+        """S Sᵀ = n I: rows of H_n itself (not of a larger H_N a grid is embedded in)."""
+        return self.fast and self.patterns.length == self.patterns.shape[1]
 
     @property
     def norm(self) -> float:
-        """||S|| (Hadamard rows) or a bound on it (Bernoulli rows)."""
+        """||S||, or a bound on it."""
         k, n = self.patterns.shape
-        return orthogonal_rows_norm(n) if self.orthogonal else bernoulli_norm_bound(k, n)
+        if self.fast:
+            return orthogonal_rows_norm(self.patterns.length)
+        return bernoulli_norm_bound(k, n)
 
     def residual_norms(self, tol: float | None, share: float = 1.0) -> np.ndarray:
         """The residual each channel may leave: tol ||y||, or by default ``share`` √k σ (its
@@ -252,7 +259,7 @@ def _solve_amp(
     """Each channel in turn. BLAS on one thread (as for every solver): AMP amplifies the last
     bits that a threaded sum order changes (measured: docs/performance.md, 'Design
     measurements'); the idle cores run the two denoiser calls of an iteration."""
-    if channels.family in ORDERED_FAMILIES:
+    if channels.family in ORDERED:
         raise DualpixError(
             f"--solver amp needs random-like rows (bernoulli, hadamard-scrambled), not "
             f"{channels.family!r}: its noise model fails on ordered rows; use --solver tv"
@@ -281,8 +288,9 @@ def _solve_linear(
     """All channels in one product: the least-squares image of Hadamard rows."""
     if not channels.orthogonal:
         raise DualpixError(
-            f"--solver linear needs Hadamard patterns, not {channels.family!r}: "
-            "rescan with --pattern-family hadamard or use --solver tv"
+            f"--solver linear needs the rows of a Hadamard matrix of the grid's size, not "
+            f"{channels.family} rows of {channels.patterns.shape[1]} cells: use --solver tv, "
+            "or scan with --pattern-family hadamard on a power-of-two grid"
         )
     image = orthogonal_inverse(channels.patterns, channels.differential, channels.total)
     count = channels.differential.shape[1]
@@ -294,7 +302,7 @@ def _solve_wavelet(
 ):
     """Each channel in turn on one system A, formed once."""
     basis = make_basis(settings.wavelet, shape, settings.level)
-    if channels.orthogonal:
+    if channels.fast:
         A: np.ndarray | LinearOperator = _SummedSystem(channels.patterns, basis)
     else:
         A = _wavelet_system(channels.patterns.matrix, basis, products)
@@ -303,7 +311,7 @@ def _solve_wavelet(
     for c in range(channels.differential.shape[1]):
         values = np.append(channels.differential[:, c], channels.total[c]).astype(np.float32)
         coefficients, count, reason, sparsity = _wavelet_solve(
-            A, values, float(allowed[c]), settings, products, channels.norm
+            A, values, float(allowed[c]), settings, products, channels
         )
         images.append(basis.adjoint(coefficients).reshape(shape))
         iterations.append(count)
@@ -323,8 +331,30 @@ def _same_patterns(acquisitions: Sequence[Acquisition]) -> list[Channels]:
 
 
 def _pattern_operator(acquisition: Acquisition) -> tuple[LinearOperator, str]:
-    """S for the scan's pattern family, and the family's name."""
-    return PatternOperator(acquisition.signs(np.float32)), "bernoulli"
+    """S for the scan's pattern family, and the family's name.
+
+    The file's rows are the truth: a Hadamard family's fast transform is used only when the
+    stored rows are the ones its parameters make; otherwise (rows from another tool) the
+    stored rows are used as they are, a dense matrix.
+    """
+    attrs = acquisition.attrs
+    family = str(attrs.get("pattern_kind", "bernoulli"))
+    if family == "bernoulli":
+        return PatternOperator(acquisition.signs(np.float32)), family
+    patterns = PatternSet.from_attributes(attrs, acquisition.pattern_shape, acquisition.completed)
+    if _made_by(patterns, acquisition.patterns):
+        return HadamardOperator.of(patterns), family
+    return PatternOperator(acquisition.signs(np.float32)), family
+
+
+def _made_by(patterns: PatternSet, stored: np.ndarray) -> bool:
+    """Are the stored packed rows the set's own, block by block?"""
+    first = 0
+    for block in patterns.packed_blocks():
+        if not np.array_equal(block, stored[first : first + len(block)]):
+            return False
+        first += len(block)
+    return first == len(stored)
 
 
 class _ThreadedRows(LinearOperator):
@@ -410,17 +440,19 @@ def _wavelet_solve(
     allowed: float,
     settings: SinglePixelSettings,
     products: Products,
-    norm: float,
+    channels: Channels,
 ):
-    """One channel's coefficients from ``values`` = [y; Σx], leaving a residual of ``allowed``
-    (``norm``: ||S|| or its bound)."""
-    k = A.shape[0] - 1
+    """One channel's coefficients from ``values`` = [y; Σx], leaving a residual of ``allowed``."""
+    k, n = A.shape[0] - 1, A.shape[1]
     if settings.solver == "fista":
-        if isinstance(A, LinearOperator):
-            # Hadamard rows other than the all-ones one, and the sum's row: orthogonal, norm √n
-            operator, lipschitz = A, norm**2
+        if not isinstance(A, np.ndarray):
+            # the sum's row has norm √n; beside rows of H_n (not the all-ones one) it is
+            # orthogonal to them all, so ||A||² is n itself
+            extra = 0.0 if channels.orthogonal else float(n)
+            operator, lipschitz = A, channels.norm**2 + extra
         else:
-            operator, lipschitz = _ThreadedRows(A, products), norm**2 + float(A[k] @ A[k])
+            extra = float(A[k] @ A[k])
+            operator, lipschitz = _ThreadedRows(A, products), channels.norm**2 + extra
         solved = fista(
             operator.forward,
             operator.adjoint,
