@@ -106,6 +106,11 @@ def test_amp_is_refused_on_ordered_rows_and_linear_on_bernoulli_rows():
         solve(scan(truth, PatternSet("bernoulli", truth.shape, 300, seed=1)), "linear")
 
 
+def test_linear_takes_no_iteration_settings():
+    with pytest.raises(DualpixError, match="do not apply to --solver linear"):
+        SinglePixelSettings("linear", max_iterations=5)
+
+
 def test_scrambled_rows_on_a_grid_that_is_not_a_power_of_two():
     """The grid embedded in the next H_N: rows not orthogonal, the norm bound √N still holds."""
     truth = scene(48)

@@ -105,6 +105,10 @@ class SinglePixelSettings:
             raise DualpixError("--level applies to wavelet bases, not --basis identity")
         if self.solver == "amp" and self.tol is not None:
             raise DualpixError("--tol does not apply to amp: it stops at its own noise floor")
+        if self.solver == "linear" and (self.tol is not None or self.max_iterations is not None):
+            raise DualpixError(
+                "--tol and --max-iterations do not apply to --solver linear: it is one product"
+            )
         if self.tol is not None and not (0.0 <= self.tol < 1.0):
             raise DualpixError(f"--tol {self.tol} must be in [0, 1)")
 
