@@ -5,23 +5,26 @@ from pathlib import Path
 import numpy as np
 
 from dualpix.io.acquisition_writer import AcquisitionWriter
-from dualpix.patterns import bernoulli_signs, halves, pack_signs
+from dualpix.patterns import PatternSet, halves
 from dualpix.reconstruction.operators import make_basis
 
 IMAGES = ("camera", "ascent", "aero")
-"""scikit-image's camera; PyWavelets' ascent and aero"""
+"""scikit-image's camera; PyWavelets' ascent and aero: the images of the quality table"""
+MORE_IMAGES = ("astronaut", "coffee", "chelsea", "brick", "grass")
+"""more of scikit-image's natural images (colour ones in grey): portraits, objects, textures"""
 
 
 def package_image(name: str, size: int) -> np.ndarray:
     """Floats in [0, 1], centre-cropped square, resized with anti-aliasing."""
-    from skimage import data, transform
+    from skimage import color, data, transform
 
-    if name == "camera":
-        image = data.camera().astype(np.float64) / 255.0
-    else:
+    if name in ("ascent", "aero"):
         import pywt.data
 
         image = np.asarray(getattr(pywt.data, name)(), dtype=np.float64) / 255.0
+    else:
+        image = getattr(data, name)()
+        image = color.rgb2gray(image) if image.ndim == 3 else image.astype(np.float64) / 255.0
     side = min(image.shape)
     top, left = (image.shape[0] - side) // 2, (image.shape[1] - side) // 2
     square = image[top : top + side, left : left + side]
@@ -29,15 +32,23 @@ def package_image(name: str, size: int) -> np.ndarray:
 
 
 def write_scan(
-    path: Path, image: np.ndarray, count: int, seed: int = 1, noise: float = 0.0
+    path: Path,
+    image: np.ndarray,
+    count: int,
+    seed: int = 1,
+    noise: float = 0.0,
+    family: str = "bernoulli",
+    **options,
 ) -> np.ndarray:
-    """An acquisition file of ``image`` (Gaussian reading noise of σ ``noise``, seeded);
-    returns the ±1 patterns."""
+    """An acquisition file of ``image`` with ``count`` patterns of ``family`` (``options``:
+    the family's order or share), Gaussian reading noise of σ ``noise`` (seeded); returns
+    the ±1 patterns."""
     shape = image.shape
-    signs = bernoulli_signs(seed, shape, count)
+    patterns = PatternSet(family, shape, count, seed, **options)
+    signs = patterns.signs()
     x = image.ravel()
     rng = np.random.default_rng([seed, count])
-    with AcquisitionWriter(path, "single-pixel", shape, seed, pack_signs(signs)) as writer:
+    with AcquisitionWriter(path, "single-pixel", shape, seed, patterns) as writer:
         writer.write_dataset("dark", np.float32(0.0))
         for row in signs:
             up, down = halves(row, shape)

@@ -40,7 +40,6 @@ import numpy as np
 
 from dualpix.errors import DualpixError
 from dualpix.io.acquisition_file import Acquisition
-from dualpix.patterns import PatternSet
 from dualpix.patterns.families import ORDERED
 from dualpix.reconstruction.backend import Products, fixed_products
 from dualpix.reconstruction.noise import differential_noise
@@ -50,6 +49,7 @@ from dualpix.reconstruction.operators import (
     HadamardOperator,
     LinearOperator,
     PatternOperator,
+    acquisition_operator,
     make_basis,
 )
 from dualpix.reconstruction.solvers import omp, romp
@@ -335,30 +335,11 @@ def _same_patterns(acquisitions: Sequence[Acquisition]) -> list[Channels]:
 
 
 def _pattern_operator(acquisition: Acquisition) -> tuple[LinearOperator, str]:
-    """S for the scan's pattern family, and the family's name.
-
-    The file's rows are the truth: a Hadamard family's fast transform is used only when the
-    stored rows are the ones its parameters make; otherwise (rows from another tool) the
-    stored rows are used as they are, a dense matrix.
-    """
-    attrs = acquisition.attrs
-    family = str(attrs.get("pattern_kind", "bernoulli"))
-    if family == "bernoulli":
-        return PatternOperator(acquisition.signs(np.float32)), family
-    patterns = PatternSet.from_attributes(attrs, acquisition.pattern_shape, acquisition.completed)
-    if _made_by(patterns, acquisition.patterns):
-        return HadamardOperator.of(patterns), family
-    return PatternOperator(acquisition.signs(np.float32)), family
-
-
-def _made_by(patterns: PatternSet, stored: np.ndarray) -> bool:
-    """Are the stored packed rows the set's own, block by block?"""
-    first = 0
-    for block in patterns.packed_blocks():
-        if not np.array_equal(block, stored[first : first + len(block)]):
-            return False
-        first += len(block)
-    return first == len(stored)
+    """S for the scan (the transform where the reader found the stored rows to be the
+    family's own, else the stored rows) and the family's name (another tool's kind as given)."""
+    patterns = acquisition.pattern_set
+    family = patterns.family if patterns else str(acquisition.attrs.get("pattern_kind"))
+    return acquisition_operator(acquisition), family
 
 
 class _ThreadedRows(LinearOperator):
