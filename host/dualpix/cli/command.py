@@ -151,7 +151,7 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_family_options(demo)
     demo.add_argument("--noise", choices=("off", "realistic"), default="off", help=NOISE_HELP)
     demo.add_argument(
-        "--solver", default="tv", help="tv (default), amp (best, slower), fista, romp, omp"
+        "--solver", default="tv", help="tv (default), amp (best, slower), linear, fista, romp, omp"
     )
     demo.add_argument(
         "--out-dir",
@@ -240,8 +240,9 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     rec.add_argument(
         "--solver",
-        help="single-pixel: tv (default), amp (best on textured scenes, about 10x tv's time), "
-        "fista, romp, omp; transport: romp (default), omp",
+        help="single-pixel: tv (default), amp (best on textured scenes, about 10x tv's time; "
+        "Bernoulli or scrambled rows), linear (Hadamard rows: the least-squares image), fista, "
+        "romp, omp; transport: romp (default), omp",
     )
     rec.add_argument(
         "--basis",
