@@ -1,16 +1,16 @@
-"""Single-pixel quality: PSNR against sampling ratio for every pattern family and solver, with
-pylops as the peer.
+"""Single-pixel quality: PSNR against sampling ratio for every pattern family and solver.
 
-128x128 images shipped in packages (scikit-image's camera, PyWavelets' ascent and aero, and with
---images more scikit-image ones), scans of every pattern family (Bernoulli, lowest-sequency
-Hadamard, scrambled Hadamard, variable-density Hadamard) at 1-50 %, noise-free and with Gaussian
-reading noise at a photodiode SNR of 60 dB (σ = flood reading / 1000). Every dualpix solver that
-applies to a family runs through the public API on the same files (flood sums and dark readings
-included); the oracle is the best k/5-term DB8 approximation of the true image. pylops' FISTA in
-DB8 (with the same mean row, 300 iterations) runs on the noise-free camera image's Bernoulli
-scans, its SplitBregman TV on that image at 10 % (both take tens of seconds a case); OMP runs
-there at every ratio, elsewhere up to 25 %. Prints a table, writes a PNG plot, then the best
-family against the best Bernoulli result, then one JSON line with every figure.
+pylops is the peer. 128x128 images shipped in packages (scikit-image's camera, PyWavelets'
+ascent and aero; with --images all, five more of scikit-image's), scans of every pattern family
+(Bernoulli, lowest-sequency Hadamard, scrambled Hadamard, variable-density Hadamard) at 1-25 %,
+noise-free and with Gaussian reading noise at a photodiode SNR of 60 dB (σ = flood reading /
+1000). Every dualpix solver that applies to a family runs through the public API on the same
+files (flood sums and dark readings included); the oracle is the best k/5-term DB8
+approximation of the true image. pylops' FISTA in DB8 (with the same mean row, 300 iterations)
+runs on the noise-free camera image's Bernoulli scans, its SplitBregman TV on that image at
+10 % (both take tens of seconds a case); OMP runs there at every ratio, elsewhere up to 25 %.
+Prints a table, writes a PNG plot, then the best family against the best Bernoulli result,
+then one JSON line with every figure.
 
     pip install -e '.[bench]' && python benchmarks/quality.py [--images camera --ratios 0.1,0.4]
 """
@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from sample_images import IMAGES, best_terms, package_image, write_scan
+from sample_images import IMAGES, MORE_IMAGES, best_terms, package_image, write_scan
 
 from dualpix.errors import DualpixError
 from dualpix.io.acquisition_file import read_acquisition
@@ -223,7 +223,9 @@ def plot(rows: list[dict], solvers, path: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--images", default=",".join(IMAGES))
+    parser.add_argument(
+        "--images", default=",".join(IMAGES), help=f"names; 'all' adds {', '.join(MORE_IMAGES)}"
+    )
     parser.add_argument("--ratios", default=",".join(str(r) for r in RATIOS))
     parser.add_argument("--solvers", default=",".join(SOLVERS))
     parser.add_argument("--scans", default=",".join(SCANS), help="labels of SCANS")
@@ -242,7 +244,8 @@ def main() -> None:
     print("-" * len(header))
     rows = []
     with tempfile.TemporaryDirectory() as workdir:
-        for name in args.images.split(","):
+        names = [*IMAGES, *MORE_IMAGES] if args.images == "all" else args.images.split(",")
+        for name in names:
             image = package_image(name, SIZE)
             for noise in ("off", "on"):
                 for ratio in (float(r) for r in args.ratios.split(",")):
