@@ -2,17 +2,28 @@
 
 Every solver also uses what the ±1 rows cannot see: the flood sum y₊ + y₋ of each pattern is
 1ᵀx plus twice the dark level, so its mean over all patterns (less twice the dark reading where
-one was taken) measures the image's sum to within σ/√k. Solvers:
+one was taken) measures the image's sum to within σ/√k. S comes from the scan's pattern family:
+the stored rows for Bernoulli scans, the fast Walsh-Hadamard transform for the Hadamard
+families (never a dense k x n matrix). Solvers:
 
-- ``tv`` (default): minimal total variation, non-negative, exact sum (``solvers.tv``);
-  quick, which is why it is the default.
+- ``tv`` (default, every family): minimal total variation, non-negative, exact sum
+  (``solvers.tv``); quick, which is why it is the default. On the lowest-sequency Hadamard rows
+  it is the best solver measured (noise-free and at 60 dB SNR) and takes a fraction of a second
+  through the transform.
 - ``amp``: denoising AMP with a collaborative (block-matching) filter (``solvers.amp``):
-  the best on natural images, textured ones above all, but much slower than TV (measured:
-  docs/performance.md, 'Design measurements').
+  the best on natural images, textured ones above all, but much slower than TV. Its noise
+  model needs random-like rows (Bernoulli, scrambled Hadamard): on ordered Hadamard rows it
+  diverges (measured), so it is refused there.
+- ``linear``: Hadamard families only, the least-squares image (Sᵀy + Σx) / n
+  (``solvers.linear``): exact with every row, the low-passed image from the lowest rows, in
+  one transform; a quick look, several dB below TV.
 - ``romp`` / ``omp``: the paper's greedy pursuits in a wavelet basis (Fig. 7: DB8, k/5 terms),
   stopping once they fit the measurements to their own noise level. ROMP's group cap defaults
   to 1/20 of the budget (about 20 iterations; the paper's 15 is for transport pixels).
 - ``fista``: l1 in a wavelet basis with λ from the noise level (``solvers.fista``).
+
+Measurements behind these choices: docs/performance.md ('Single-pixel quality', 'Design
+measurements').
 
 Several files are the channel passes of one colour scan (R, G, B); channels measured with the
 same patterns are solved jointly (one vectorial TV keeps their edges aligned).
@@ -29,18 +40,28 @@ import numpy as np
 
 from dualpix.errors import DualpixError
 from dualpix.io.acquisition_file import Acquisition
+from dualpix.patterns.families import ORDERED
 from dualpix.reconstruction.backend import Products, fixed_products
 from dualpix.reconstruction.noise import differential_noise
-from dualpix.reconstruction.operators import ANALYSIS_CHUNK, BASES, make_basis
+from dualpix.reconstruction.operators import (
+    ANALYSIS_CHUNK,
+    BASES,
+    HadamardOperator,
+    LinearOperator,
+    PatternOperator,
+    acquisition_operator,
+    make_basis,
+)
 from dualpix.reconstruction.solvers import omp, romp
 from dualpix.reconstruction.solvers.amp import MAX_ITERATIONS as AMP_MAX_ITERATIONS
 from dualpix.reconstruction.solvers.amp import denoising_amp
 from dualpix.reconstruction.solvers.collaborative import MIN_SIDE
 from dualpix.reconstruction.solvers.fista import fista
-from dualpix.reconstruction.solvers.steps import bernoulli_norm_bound
+from dualpix.reconstruction.solvers.linear import orthogonal_inverse
+from dualpix.reconstruction.solvers.steps import bernoulli_norm_bound, orthogonal_rows_norm
 from dualpix.reconstruction.solvers.tv import total_variation
 
-SOLVERS = ("tv", "amp", "fista", "romp", "omp")
+SOLVERS = ("tv", "amp", "fista", "romp", "omp", "linear")
 WAVELET_SOLVERS = ("fista", "romp", "omp")
 DEFAULT_BASIS = "db8"
 TV_NOISE_SHARE = 0.8
@@ -84,6 +105,10 @@ class SinglePixelSettings:
             raise DualpixError("--level applies to wavelet bases, not --basis identity")
         if self.solver == "amp" and self.tol is not None:
             raise DualpixError("--tol does not apply to amp: it stops at its own noise floor")
+        if self.solver == "linear" and (self.tol is not None or self.max_iterations is not None):
+            raise DualpixError(
+                "--tol and --max-iterations do not apply to --solver linear: it is one product"
+            )
         if self.tol is not None and not (0.0 <= self.tol < 1.0):
             raise DualpixError(f"--tol {self.tol} must be in [0, 1)")
 
@@ -106,8 +131,10 @@ class SinglePixelResult:
 class Channels:
     """What the solvers need from one or more scans taken with the same patterns."""
 
-    signs: np.ndarray
-    """(k, n) ±1, float32"""
+    patterns: LinearOperator
+    """S (k, n), float32 products: the stored ±1 rows (``PatternOperator``), or for the
+    Hadamard families the fast transform (``HadamardOperator``)"""
+    family: str
     differential: np.ndarray
     """(k, channels) y₊ − y₋"""
     noise: np.ndarray
@@ -125,7 +152,26 @@ class Channels:
         side in the files' order."""
         values = [_channel_values(acquisition) for acquisition in acquisitions]
         y, noise, total = (np.concatenate(parts, axis=-1) for parts in zip(*values, strict=True))
-        return cls(acquisitions[0].signs(np.float32), y, noise, total)
+        patterns, family = _pattern_operator(acquisitions[0])
+        return cls(patterns, family, y, noise, total)
+
+    @property
+    def fast(self) -> bool:
+        """S applied by the Walsh-Hadamard transform, never formed."""
+        return isinstance(self.patterns, HadamardOperator)
+
+    @property
+    def orthogonal(self) -> bool:
+        """S Sᵀ = n I: rows of H_n itself (not of a larger H_N a grid is embedded in)."""
+        return self.fast and self.patterns.length == self.patterns.shape[1]
+
+    @property
+    def norm(self) -> float:
+        """||S||, or a bound on it."""
+        k, n = self.patterns.shape
+        if self.fast:
+            return orthogonal_rows_norm(self.patterns.length)
+        return bernoulli_norm_bound(k, n)
 
     def residual_norms(self, tol: float | None, share: float = 1.0) -> np.ndarray:
         """The residual each channel may leave: tol ||y||, or by default ``share`` √k σ (its
@@ -177,12 +223,14 @@ def _solve_groups(
 ) -> SinglePixelResult:
     """Each group of channels by the chosen solver, as one image (BLAS on one thread; the
     large products in fixed blocks on ``products``' threads)."""
-    solve = {"tv": _solve_tv, "amp": _solve_amp}.get(settings.solver, _solve_wavelet)
+    solve = {"tv": _solve_tv, "amp": _solve_amp, "linear": _solve_linear}.get(
+        settings.solver, _solve_wavelet
+    )
     solved = [solve(channels, shape, settings, products) for channels in groups]
     image = np.concatenate([part.image for part in solved], axis=-1)
     if image.shape[-1] == 1:
         image = image[..., 0]
-    patterns = min(len(channels.signs) for channels in groups)
+    patterns = min(channels.patterns.shape[0] for channels in groups)
     return SinglePixelResult(
         image.astype(np.float32),
         patterns,
@@ -197,13 +245,13 @@ def _solve_tv(
 ):
     """All channels at once: one vectorial TV keeps their edges aligned."""
     solved = total_variation(
-        channels.signs,
+        _on_threads(channels.patterns, products),
         channels.differential,
         shape,
+        channels.norm,
         channels.total,
         channels.residual_norms(settings.tol, TV_NOISE_SHARE),
         settings.max_iterations or 300,
-        matmul=products.matmul,
     )
     count = solved.image.shape[-1]
     return _Solved(solved.image, [solved.iterations] * count, [solved.stopped] * count)
@@ -215,9 +263,14 @@ def _solve_amp(
     """Each channel in turn. BLAS on one thread (as for every solver): AMP amplifies the last
     bits that a threaded sum order changes (measured: docs/performance.md, 'Design
     measurements'); the idle cores run the two denoiser calls of an iteration."""
+    if channels.family in ORDERED:
+        raise DualpixError(
+            f"--solver amp needs random-like rows (bernoulli, hadamard-scrambled), not "
+            f"{channels.family!r}: its noise model fails on ordered rows; use --solver tv"
+        )
     found = [
         denoising_amp(
-            channels.signs,
+            channels.patterns,
             channels.differential[:, c],
             shape,
             float(channels.total[c]),
@@ -233,18 +286,36 @@ def _solve_amp(
     )
 
 
+def _solve_linear(
+    channels: Channels, shape: tuple[int, int], settings: SinglePixelSettings, products: Products
+):
+    """All channels in one product: the least-squares image of Hadamard rows."""
+    if not channels.orthogonal:
+        raise DualpixError(
+            f"--solver linear needs the rows of a Hadamard matrix of the grid's size, not "
+            f"{channels.family} rows of {channels.patterns.shape[1]} cells: use --solver tv, "
+            "or scan with --pattern-family hadamard on a power-of-two grid"
+        )
+    image = orthogonal_inverse(channels.patterns, channels.differential, channels.total)
+    count = channels.differential.shape[1]
+    return _Solved(image.reshape(*shape, count), [1] * count, ["exact"] * count)
+
+
 def _solve_wavelet(
     channels: Channels, shape: tuple[int, int], settings: SinglePixelSettings, products: Products
 ):
     """Each channel in turn on one system A, formed once."""
     basis = make_basis(settings.wavelet, shape, settings.level)
-    A = _wavelet_system(channels.signs, basis, products)
+    if channels.fast:
+        A: np.ndarray | LinearOperator = _SummedSystem(channels.patterns, basis)
+    else:
+        A = _wavelet_system(channels.patterns.matrix, basis, products)
     allowed = channels.residual_norms(settings.tol)
     images, iterations, stopped, sparsity = [], [], [], None
     for c in range(channels.differential.shape[1]):
         values = np.append(channels.differential[:, c], channels.total[c]).astype(np.float32)
         coefficients, count, reason, sparsity = _wavelet_solve(
-            A, values, float(allowed[c]), settings, products
+            A, values, float(allowed[c]), settings, products, channels
         )
         images.append(basis.adjoint(coefficients).reshape(shape))
         iterations.append(count)
@@ -261,6 +332,37 @@ def _same_patterns(acquisitions: Sequence[Acquisition]) -> list[Channels]:
         else:
             runs.append([acquisition])
     return [Channels.from_acquisitions(run) for run in runs]
+
+
+def _pattern_operator(acquisition: Acquisition) -> tuple[LinearOperator, str]:
+    """S for the scan (the transform where the reader found the stored rows to be the
+    family's own, else the stored rows) and the family's name (another tool's kind as given)."""
+    patterns = acquisition.pattern_set
+    family = patterns.family if patterns else str(acquisition.attrs.get("pattern_kind"))
+    return acquisition_operator(acquisition), family
+
+
+class _ThreadedRows(LinearOperator):
+    """Stored ±1 rows whose products run in fixed blocks on the idle cores (the same bits on
+    any number of them)."""
+
+    def __init__(self, matrix: np.ndarray, products: Products):
+        self.matrix = matrix
+        self.shape = matrix.shape
+        self._matmul = products.matmul
+
+    def forward(self, x: np.ndarray) -> np.ndarray:
+        return self._matmul(self.matrix, x)
+
+    def adjoint(self, y: np.ndarray) -> np.ndarray:
+        return self._matmul(self.matrix.T, y)
+
+
+def _on_threads(patterns: LinearOperator, products: Products) -> LinearOperator:
+    """Stored rows on ``products``' threads; fast transforms as they are."""
+    if isinstance(patterns, PatternOperator):
+        return _ThreadedRows(patterns.matrix, products)
+    return patterns
 
 
 def _channel_values(acquisition: Acquisition) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -282,6 +384,25 @@ def _channel_values(acquisition: Acquisition) -> tuple[np.ndarray, np.ndarray, n
     return y.reshape(k, -1), noise, total
 
 
+class _SummedSystem(LinearOperator):
+    """A = [S Ψᵀ; 1ᵀ Ψᵀ] applied through S's fast transform, never formed: the Hadamard
+    families' counterpart of ``_wavelet_system``."""
+
+    def __init__(self, patterns: LinearOperator, basis):
+        self.patterns = patterns
+        self.basis = basis
+        k, n = patterns.shape
+        self.shape = (k + 1, n)
+
+    def forward(self, x: np.ndarray) -> np.ndarray:
+        image = self.basis.adjoint(x)
+        return np.concatenate([self.patterns.forward(image), image.sum(axis=0, keepdims=True)])
+
+    def adjoint(self, y: np.ndarray) -> np.ndarray:
+        k = self.shape[0] - 1
+        return self.basis.forward(self.patterns.adjoint(y[:k]) + y[k])
+
+
 def _wavelet_system(signs: np.ndarray, basis, products: Products) -> np.ndarray:
     """A = [S Ψᵀ; 1ᵀ Ψᵀ]: the patterns in the basis, and the sum of the image as one more row.
 
@@ -298,14 +419,28 @@ def _wavelet_system(signs: np.ndarray, basis, products: Products) -> np.ndarray:
     return A
 
 
-def _wavelet_solve(A: np.ndarray, values: np.ndarray, allowed: float, settings, products: Products):
+def _wavelet_solve(
+    A: np.ndarray | LinearOperator,
+    values: np.ndarray,
+    allowed: float,
+    settings: SinglePixelSettings,
+    products: Products,
+    channels: Channels,
+):
     """One channel's coefficients from ``values`` = [y; Σx], leaving a residual of ``allowed``."""
-    k = len(A) - 1
+    k, n = A.shape[0] - 1, A.shape[1]
     if settings.solver == "fista":
-        lipschitz = bernoulli_norm_bound(k, A.shape[1]) ** 2 + float(A[k] @ A[k])
+        if not isinstance(A, np.ndarray):
+            # the sum's row has norm √n; beside rows of H_n (not the all-ones one) it is
+            # orthogonal to them all, so ||A||² is n itself
+            extra = 0.0 if channels.orthogonal else float(n)
+            operator, lipschitz = A, channels.norm**2 + extra
+        else:
+            extra = float(A[k] @ A[k])
+            operator, lipschitz = _ThreadedRows(A, products), channels.norm**2 + extra
         solved = fista(
-            lambda x: products.matmul(A, x),
-            lambda r: products.matmul(A.T, r),
+            operator.forward,
+            operator.adjoint,
             lipschitz,
             values,
             allowed / np.sqrt(k),
