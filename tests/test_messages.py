@@ -142,11 +142,12 @@ def test_a_camera_that_does_not_open_is_one_line_without_opencv_warnings(tmp_pat
 
 
 def test_a_scan_off_a_terminal_prints_progress_every_interval(tmp_path):
-    """A scaled-down form of "a 20 s scan prints progress at least every 5 s": 2 s at 0.4 s."""
+    """A scaled-down form of "a 20 s scan prints progress at least every 5 s": 4 s at 0.4 s
+    (a busy machine may hold the child back a second; silence to the end would be 4 s)."""
     interval = 0.4
     child = _dualpix(
         "scan", "single-pixel", "--sensor", f"{SENSOR}&fps=400", "--size", "8", "--patterns",
-        "400", "--out", str(tmp_path / "s.h5"), env={"DUALPIX_PROGRESS_SECONDS": str(interval)},
+        "800", "--out", str(tmp_path / "s.h5"), env={"DUALPIX_PROGRESS_SECONDS": str(interval)},
     )  # fmt: skip
     lines: list[tuple[float, str]] = []
 
@@ -160,15 +161,15 @@ def test_a_scan_off_a_terminal_prints_progress_every_interval(tmp_path):
     child.wait(TIMEOUT_S)
     reader.join(TIMEOUT_S)
     ended = time.monotonic()
-    assert child.returncode == 0 and out.startswith("done: 400/400 patterns")
+    assert child.returncode == 0 and out.startswith("done: 800/800 patterns")
     progress = [(at, PROGRESS.match(text)) for at, text in lines]
     assert all(match for _, match in progress), lines  # nothing else on stderr
-    assert len(progress) >= 3, lines
+    assert len(progress) >= 5, lines
     done = [int(match.group(1)) for _, match in progress]
-    assert done == sorted(done) and all(int(m.group(2)) == 400 for _, m in progress)
+    assert done == sorted(done) and all(int(m.group(2)) == 800 for _, m in progress)
     times = [at for at, _ in progress] + [ended]
     gaps = [later - earlier for earlier, later in itertools.pairwise(times)]
-    assert max(gaps) < interval + 0.5, gaps  # never silent much longer than the interval
+    assert max(gaps) < interval + 1.0, gaps  # never silent much longer than the interval
 
 
 def test_quiet_and_json_print_no_progress(tmp_path):

@@ -29,11 +29,11 @@ def test_virtual_display_shows_the_previous_frame_until_latency_then_ramps():
 
 
 def test_calibrate_measures_latency_and_settle_of_the_virtual_display(capsys):
-    assert main(["calibrate", "--sensor", LATE, "--flashes", "3", "--window", "80", "--json"]) == 0
+    assert main(["calibrate", "--sensor", LATE, "--flashes", "3", "--window", "160", "--json"]) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     # timed on the wall clock: a busy machine adds its scheduling delay (measured up to 46 ms
-    # of latency at load 5), never takes any away
-    assert 24 <= report["latency_ms"] <= 80 and 5 <= report["settle_ms"] <= 40
+    # of latency at load 5, more at load 8), never takes any away
+    assert 24 <= report["latency_ms"] <= 160 and 5 <= report["settle_ms"] <= 80
     assert report["wait_ms"] >= report["latency_ms"] + report["settle_ms"]
     with pytest.raises(DualpixError, match="did not brighten"):
         calibrate("sim://?scene=camera&gain=0", "offscreen", (8, 8), flashes=1, window_ms=20)
