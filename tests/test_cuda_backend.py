@@ -8,22 +8,30 @@ from dualpix.patterns import bernoulli_signs
 from dualpix.reconstruction.backend import array_module
 from dualpix.reconstruction.operators import make_basis
 from dualpix.reconstruction.solvers.batched import Rule
+from dualpix.reconstruction.transport import blocks
 from dualpix.reconstruction.transport.block_solver import solve_block, solve_in_bases
+from dualpix.reconstruction.transport.blocks import BlockProblem
+from dualpix.reconstruction.transport.global_light import global_model
 from dualpix.reconstruction.transport.reconstruct import TransportSettings, reconstruct_transport
 
 GRID = (32, 32)
 CUPY_HAS = {
     "abs", "all", "any", "arange", "argmax", "argpartition", "argsort", "asarray",
-    "broadcast_to", "concatenate", "cumsum", "diagonal", "eye", "flatnonzero", "float32",
-    "float64", "full", "inf", "int8", "int64", "matmul", "max", "minimum", "nonzero", "ones",
-    "pad", "searchsorted", "sqrt", "sum", "take", "take_along_axis", "uint8", "where", "zeros",
-    "zeros_like",
+    "broadcast_to", "concatenate", "cumsum", "diagonal", "einsum", "eye", "flatnonzero",
+    "float32", "float64", "full", "inf", "int8", "int64", "matmul", "max", "maximum", "mean",
+    "minimum", "nonzero", "ones", "pad", "searchsorted", "sqrt", "sum", "take", "take_along_axis",
+    "uint8", "where", "zeros", "zeros_like",
 }  # fmt: skip
 """what the solver may call on its array module: each is in CuPy's documented API"""
 
 
 class _Linalg:
-    cholesky, inv, solve = np.linalg.cholesky, np.linalg.inv, np.linalg.solve
+    cholesky, inv, lstsq, solve = (
+        np.linalg.cholesky,
+        np.linalg.inv,
+        np.linalg.lstsq,
+        np.linalg.solve,
+    )
 
 
 class CupyLike:
@@ -79,6 +87,35 @@ def test_choosing_between_bases_needs_only_what_cupy_has():
     np.testing.assert_array_equal(restricted_chosen, chosen)
     for name in ("cells", "values", "size", "stopped", "error"):
         np.testing.assert_array_equal(getattr(restricted, name), getattr(expected, name))
+
+
+def test_the_global_part_needs_only_what_cupy_has(monkeypatch):
+    """A block whose pixels also see smooth light from every cell: the whole block path with
+    the global part (both pursuits, the derived screening, the joint fit) on the restricted
+    module gives numpy's bits."""
+    signs, truth, _ = _problem()
+    yy, xx = np.mgrid[: GRID[0], : GRID[1]] / GRID[0]
+    smooth = np.exp(-((xx - 0.3) ** 2 + (yy - 0.6) ** 2) / 0.2).ravel()
+    truth = truth + 0.3 * truth.sum(axis=1, keepdims=True) * smooth / smooth.sum()
+    lit = (signs > 0).astype(np.float64)
+    up, down = lit @ truth.T, (1.0 - lit) @ truth.T
+    y = (up - down).T.astype(np.float32)
+    flood = up.mean(axis=0) + down.mean(axis=0)
+    atoms = np.ascontiguousarray(signs.T)
+    totals = np.ones(GRID[0] * GRID[1], np.float32)
+    seen = global_model(signs, GRID, None).seen
+    rule = Rule("romp", 150, 15, 3)  # short: pixels that end at it are pursued again
+    arguments = (np.full(len(y), 1e-6), flood, np.full(len(y), 1e-4))
+    expected = BlockProblem((atoms,), (totals,), GRID, rule, 300, 0.1, seen=seen).solve(
+        y, *arguments
+    )
+    monkeypatch.setattr(blocks, "array_module", lambda device: CupyLike())
+    restricted = BlockProblem((atoms,), (totals,), GRID, rule, 300, 0.1, seen=seen).solve(
+        y, *arguments
+    )
+    assert np.any(expected.weights)
+    for name, value in expected._asdict().items():
+        np.testing.assert_array_equal(getattr(restricted, name), value)
 
 
 def test_device_cuda_without_cupy_is_one_line():

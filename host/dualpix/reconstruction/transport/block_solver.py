@@ -77,10 +77,14 @@ def solve_in_bases(
     pool: int,
     held_back: float,
     xp: Any = np,
+    screened: Any = None,
 ) -> tuple[BlockSolution, Any]:
     """A block solved in each basis of ``atoms`` (one Aᵀ per basis, the preferred first), each
     pixel keeping the result that promises the least relighting error: that result and the
     index of its basis.
+
+    ``screened`` is y Aᵀ in the first basis (B, n, signed) where the caller already has it (the
+    global part derives it for its second pursuit); it is not changed.
 
     ``totals`` is Ψ 1 per basis (what each coefficient adds to a pixel's flood-lit value) and
     ``flood`` (B,) each pixel's measured flood-lit value T 1, which no pursuit fits: the ±1
@@ -88,11 +92,12 @@ def solve_in_bases(
     ``_relight_score``). A pixel that reached its noise level is not pursued again. With one
     basis, ``totals`` and ``flood`` are not used.
     """
-    best = solve_block(atoms[0], y, tol, layout, rule, pool, held_back, xp)
+    correlations = None if screened is None else xp.abs(screened)
+    best = solve_block(atoms[0], y, tol, layout, rule, pool, held_back, xp, correlations)
     basis = xp.zeros(len(y), dtype=xp.uint8)
     if len(atoms) == 1:
         return best, basis
-    rows = _held_back_rows(y.shape[1], held_back) or y.shape[1]
+    rows = held_back_rows(y.shape[1], held_back) or y.shape[1]
     score = _relight_score(best, totals[0], flood, rows, xp)
     for index in range(1, len(atoms)):
         todo = xp.flatnonzero(best.stopped != TOLERANCE)
@@ -122,7 +127,7 @@ def _relight_score(solution: BlockSolution, totals: Any, flood: Any, rows: int, 
     return (predicted - flood) ** 2 + solution.error**2 / rows
 
 
-def _held_back_rows(k: int, held_back: float) -> int:
+def held_back_rows(k: int, held_back: float) -> int:
     """How many of the k rows a pursuit holds back to decide where it stops (0: none)."""
     return round(held_back * k) if held_back > 0 else 0
 
@@ -136,15 +141,18 @@ def solve_block(
     pool: int,
     held_back: float,
     xp: Any = np,
+    correlations: Any = None,
 ) -> BlockSolution:
     """Reflectance functions of a block: ``atoms`` Aᵀ (n, k) float32, ``y`` (B, k), ``tol`` (B,).
 
     ``layout`` is the basis's 2-D coefficient layout (the pattern grid), ``pool`` the cells per
     pixel, ``held_back`` the share of rows held back to decide where pursuits stop (0: none).
+    ``correlations`` is |y Aᵀ| (B, n) float32 where already known (it is used as scratch).
     """
     y = y.astype(xp.float32)
-    fit = y.shape[1] - _held_back_rows(y.shape[1], held_back) if held_back > 0 else None
-    correlations = xp.abs(xp.matmul(y, atoms.T))
+    fit = y.shape[1] - held_back_rows(y.shape[1], held_back) if held_back > 0 else None
+    if correlations is None:
+        correlations = xp.abs(xp.matmul(y, atoms.T))
     pools = _pools(correlations, *_seeds(correlations, y, xp), layout, pool, xp)
     best = _pursue(atoms, pools, y, tol, rule, fit, xp)
     scale = row_norms(y[:, fit:] if fit is not None else y, xp)

@@ -14,7 +14,7 @@ import numpy as np
 
 from dualpix.reconstruction.backend import array_module, to_host
 from dualpix.reconstruction.solvers.batched import Rule
-from dualpix.reconstruction.transport.block_solver import solve_in_bases
+from dualpix.reconstruction.transport.block_solver import held_back_rows, solve_in_bases
 from dualpix.reconstruction.transport.global_light import fit_global
 
 
@@ -56,6 +56,17 @@ class BlockProblem:
     seen: np.ndarray | None = None
     _on_device: Any = field(default=None, init=False, repr=False, compare=False)
 
+    def _device_arrays(self, xp: Any) -> tuple:
+        """Aᵀ and Ψ 1 per basis, ``seen`` and what the tents' light correlates with in the first
+        basis, (A Wᵀ)ᵀ Aᵀ (m, n) float32, on the array module (made once per process)."""
+        atoms = [xp.asarray(atoms) for atoms in self.atoms]
+        totals = [xp.asarray(totals) for totals in self.totals]
+        if self.seen is None:
+            return atoms, totals, None, None
+        seen = xp.asarray(self.seen)
+        tents_screened = xp.matmul(seen[1:].T.astype(xp.float32), atoms[0].T)
+        return atoms, totals, seen, tents_screened
+
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_on_device": None}  # a GPU copy stays where it was made
 
@@ -64,26 +75,46 @@ class BlockProblem:
     ) -> BlockOutput:
         xp = array_module(self.array_device)
         if self._on_device is None:
-            self._on_device = (
-                [xp.asarray(atoms) for atoms in self.atoms],
-                [xp.asarray(totals) for totals in self.totals],
-                None if self.seen is None else xp.asarray(self.seen),
-            )
-        atoms, totals, seen = self._on_device
+            self._on_device = self._device_arrays(xp)
+        atoms, totals, seen, tents_screened = self._on_device
 
-        def pursue(y: Any, tol: Any, flood: Any) -> tuple[Any, Any]:
+        def pursue(y: Any, tol: Any, flood: Any, screened: Any = None) -> tuple[Any, Any]:
             return solve_in_bases(
-                atoms, totals, y, tol, flood, self.layout, self.rule, self.pool, self.held_back, xp
+                atoms,
+                totals,
+                y,
+                tol,
+                flood,
+                self.layout,
+                self.rule,
+                self.pool,
+                self.held_back,
+                xp,
+                screened,
             )
 
         y, tol = xp.asarray(y), xp.asarray(tol)
         flood = None if flood is None else xp.asarray(flood)
-        solution, basis = pursue(y, tol, flood)
         if seen is None or flood is None:  # no flood-lit values: sparse rows only
+            solution, basis = pursue(y, tol, flood)
             weights = xp.zeros((len(y), 0), dtype=xp.float32)
         else:
+            screened = xp.matmul(y, atoms[0].T)  # kept: the second pursuit's is derived from it
+            solution, basis = pursue(y, tol, flood, screened)
             solution, basis, weights = fit_global(
-                solution, basis, y, tol, flood, xp.asarray(noise), pursue, atoms, totals, seen, xp
+                solution,
+                basis,
+                y,
+                tol,
+                flood,
+                xp.asarray(noise),
+                pursue,
+                atoms,
+                totals,
+                seen,
+                (screened, tents_screened),
+                held_back_rows(y.shape[1], self.held_back),
+                xp,
             )
         fields = ("cells", "values", "size", "iterations", "stopped", "error")
         return BlockOutput(

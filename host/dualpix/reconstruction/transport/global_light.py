@@ -16,9 +16,11 @@ the noise level σ of the ±1 rows.
 
 A pixel (:func:`fit_global`) keeps its sparse result if that already fits its measurements
 and its flood-lit value to the noise (so direct-only pixels cost nothing more). Otherwise the
-sparse result's residual gives a first g; a second pursuit, on the measurements less that
-light, finds the direct support the slow light no longer disguises; support and tents are
-then fitted jointly by least squares, and the joint model is kept where it lowers the residual
+sparse result's residual gives a first g. Where the sparse support cannot be trusted to hold
+the direct cells (its pursuit ran out of budget, or it explains little: :func:`_trusted`), a
+second pursuit, on the measurements less that light, finds the direct support the slow light
+no longer disguises (its screening products derived from the first's, not made again);
+support and tents are then fitted jointly by least squares, and the joint model is kept where it lowers the residual
 by more than its extra unknowns are expected to (Akaike's criterion with the scan's own noise
 level). Last, the weights of all pixels are shared out (:func:`shared_weights`): global light
 is low rank across pixels, so what many pixels see is kept and each pixel's own noise dropped.
@@ -32,6 +34,7 @@ import numpy as np
 import scipy.sparse
 
 from dualpix.errors import DualpixError
+from dualpix.reconstruction.solvers.batched import STOP_REASONS, row_norms
 from dualpix.reconstruction.transport.block_solver import (
     BATCH,
     RESIDUAL_FLOOR,
@@ -52,6 +55,10 @@ RIDGE = 1e-10
 """added to the normal equations' diagonal, relative to its mean: keeps them solvable"""
 SIGMA_FLOOR = 1e-6
 """noise levels below this share of the largest are taken as this (whitening divides by σ)"""
+UNEXPLAINED = 0.2
+"""a sparse result whose held-back error exceeds this share of its held-back rows' norm is
+pursued again (:func:`_trusted`; measured: docs/performance.md, 'Global light')"""
+_BUDGET, _ITERATIONS = STOP_REASONS.index("budget"), STOP_REASONS.index("iterations")
 SHARED_MARGIN = 1.1
 """singular values kept must exceed the noise's bound √r + √m by this factor"""
 FIT_SIGMAS = 3.0
@@ -127,10 +134,12 @@ def fit_global(
     tol: Any,
     flood: Any,
     noise: Any,
-    pursue: Callable[[Any, Any, Any], tuple[BlockSolution, Any]],
+    pursue: Callable[..., tuple[BlockSolution, Any]],
     atoms: list[Any],
     totals: list[Any],
     seen: Any,
+    screening: tuple[Any, Any],
+    held_rows: int,
     xp: Any = np,
 ) -> tuple[BlockSolution, Any, Any]:
     """A block's pixels with their global part: the solution, the basis index per pixel and
@@ -139,7 +148,11 @@ def fit_global(
     ``first`` is the block's sparse result (``basis`` its basis per pixel), ``y`` (B, k) the
     measurements, ``tol`` their relative tolerances, ``flood`` (B,) the flood-lit values and
     ``noise`` (B,) σ per row; ``pursue(y, tol, flood)`` runs the sparse pursuit again on
-    other measurements; ``seen`` is :attr:`GlobalModel.seen` on the device.
+    other measurements (``pursue(y, tol, flood, y Aᵀ)`` where that is known); ``seen`` is
+    :attr:`GlobalModel.seen` on the device; ``screening`` is y Aᵀ (B, n) in the first basis and
+    (A Wᵀ)ᵀ Aᵀ (m, n): the second pursuit's y Aᵀ less its tents' light's is then a product
+    with m rows, not a second one with k; ``held_rows`` is how many of the k rows the pursuit
+    held back (the last ones; 0: none).
     """
     k = y.shape[1]
     weight = float(np.sqrt(k))
@@ -157,28 +170,69 @@ def fit_global(
     rows = xp.concatenate([(weight * (flood - predicted))[:, None], first.residual], axis=1)
     rows = rows[todo].astype(xp.float64)
     start = xp.linalg.lstsq(seen, rows.T, rcond=None)[0].T  # the light the residual holds
-    less = y[todo] - (start @ seen[1:].T).astype(xp.float32)
-    norms = xp.sqrt(xp.sum(y[todo].astype(xp.float64) ** 2, axis=1))
-    less_norms = xp.sqrt(xp.sum(less.astype(xp.float64) ** 2, axis=1))
-    again_tol = xp.maximum(tol[todo] * norms / xp.maximum(less_norms, 1e-300), RESIDUAL_FLOOR)
-    again_flood = flood[todo] - start @ seen[0] / weight
-    second, second_basis = pursue(less, again_tol.astype(xp.float32), again_flood)
+    support, support_basis = select_rows(first, todo), basis[todo]
+    again = xp.flatnonzero(~_trusted(support, y[todo], held_rows, xp))
+    if len(again):
+        second, second_basis = _second_pursuit(
+            todo[again], start[again], y, tol, flood, pursue, seen, screening, xp
+        )
+        support = replace_rows(support, second, again, xp)
+        support_basis[again] = second_basis
     augmented = xp.concatenate([(weight * flood[todo])[:, None], y[todo]], axis=1)
     values, tent_weights, joint_rss = _joint_fit(
-        second, second_basis, augmented, atoms, totals, seen, weight, xp
+        support, support_basis, augmented, atoms, totals, seen, weight, xp
     )
     first_rss = xp.sum(rows**2, axis=1)
-    extra = second.size - first.size[todo] + seen.shape[1]
+    extra = support.size - first.size[todo] + seen.shape[1]
     better = first_rss - joint_rss > 2.0 * extra * noise[todo].astype(xp.float64) ** 2
     chosen = xp.flatnonzero(better)
-    joint = select_rows(second, chosen)
+    joint = select_rows(support, chosen)
     joint.values = values[chosen].astype(xp.float32)
     where = todo[chosen]
     solution = replace_rows(first, joint, where, xp)
     basis = basis.copy()
-    basis[where] = second_basis[chosen]
+    basis[where] = support_basis[chosen]
     weights[where] = tent_weights[chosen].astype(xp.float32)
     return solution, basis, weights
+
+
+def _trusted(first: BlockSolution, y: Any, held_rows: int, xp: Any) -> Any:
+    """Which sparse results hold their pixel's direct cells, so that their support is fitted
+    with the tents as it is, without a second pursuit.
+
+    One that ended at its atom budget or its iterations was still improving: its support is
+    spent on cells that imitate the slow light. One that leaves more than UNEXPLAINED of its
+    held-back rows' norm is far from sparse (lit mostly by interreflection): its few cells fit
+    the slow light or noise. The others ended where their held-back rows (or their noise level)
+    stopped them, after the direct cells, which stand far above the slow light's cross-talk.
+    """
+    ended = (first.stopped == _BUDGET) | (first.stopped == _ITERATIONS)
+    scale = row_norms(y[:, y.shape[1] - held_rows :] if held_rows else y, xp)
+    return ~ended & (first.error <= UNEXPLAINED * scale)
+
+
+def _second_pursuit(
+    pixels: Any,
+    start: Any,
+    y: Any,
+    tol: Any,
+    flood: Any,
+    pursue: Callable[..., tuple[BlockSolution, Any]],
+    seen: Any,
+    screening: tuple[Any, Any],
+    xp: Any,
+) -> tuple[BlockSolution, Any]:
+    """The sparse pursuit of ``pixels`` again, on their measurements less the light of their
+    first tent weights ``start``: the direct support that slow light no longer disguises."""
+    weight = float(np.sqrt(y.shape[1]))
+    less = y[pixels] - (start @ seen[1:].T).astype(xp.float32)
+    norms = xp.sqrt(xp.sum(y[pixels].astype(xp.float64) ** 2, axis=1))
+    less_norms = xp.sqrt(xp.sum(less.astype(xp.float64) ** 2, axis=1))
+    again_tol = xp.maximum(tol[pixels] * norms / xp.maximum(less_norms, 1e-300), RESIDUAL_FLOOR)
+    again_flood = flood[pixels] - start @ seen[0] / weight
+    screened, tents_screened = screening
+    again_screened = screened[pixels] - xp.matmul(start.astype(xp.float32), tents_screened)
+    return pursue(less, again_tol.astype(xp.float32), again_flood, again_screened)
 
 
 def _predicted_flood(solution: BlockSolution, basis: Any, totals: list[Any], xp: Any) -> Any:
