@@ -20,10 +20,11 @@ sparse result's residual gives a first g. Where the sparse support cannot be tru
 the direct cells (its pursuit ran out of budget, or it explains little: :func:`_trusted`), a
 second pursuit, on the measurements less that light, finds the direct support the slow light
 no longer disguises (its screening products derived from the first's, not made again);
-support and tents are then fitted jointly by least squares, and the joint model is kept where it lowers the residual
-by more than its extra unknowns are expected to (Akaike's criterion with the scan's own noise
-level). Last, the weights of all pixels are shared out (:func:`shared_weights`): global light
-is low rank across pixels, so what many pixels see is kept and each pixel's own noise dropped.
+support and tents are then fitted jointly by least squares, and the joint model is kept
+where it lowers the residual by more than its extra unknowns are expected to (Akaike's
+criterion with the scan's own noise level). Last, the weights of all pixels are shared out
+(:func:`shared_weights`): global light is low rank across pixels, so what many pixels see is
+kept and each pixel's own noise dropped.
 """
 
 from collections.abc import Callable
@@ -266,17 +267,21 @@ def _joint_fit(
     values (B, s), the tent weights (B, m) and the residual sum of squares (B,).
 
     ``augmented`` (B, k + 1) is the flood row (√k f) and the measurements. The normal equations
-    are solved in float64, BATCH pixels at a time (their columns are B x s x (k + 1) floats).
+    are solved in float64, BATCH pixels at a time (their columns are B x s x (k + 1) floats),
+    pixels taken in order of support size so that a batch's supports are padded little.
     """
-    count, width = solution.cells.shape
+    count = len(solution.size)
     m = seen.shape[1]
-    values = xp.zeros((count, width))
+    values = xp.zeros(solution.cells.shape)
     tent_weights = xp.zeros((count, m))
     rss = xp.zeros(count)
     shared = seen.T @ seen
+    order = xp.argsort(solution.size, kind="stable")
     for start in range(0, count, BATCH):
-        part = slice(start, start + BATCH)
-        cells, size = solution.cells[part], solution.size[part]
+        part = order[start : start + BATCH]
+        size = solution.size[part]
+        width = max(int(size.max()), 1)
+        cells = solution.cells[part, :width]
         present = xp.arange(width)[None, :] < size[:, None]
         columns = xp.zeros((len(cells), width, augmented.shape[1]))
         for index in range(len(atoms)):
@@ -301,7 +306,7 @@ def _joint_fit(
         gram[:, diagonal, diagonal] += RIDGE * scale[:, None]
         right = xp.concatenate([xp.einsum("bsk,bk->bs", columns, target), target @ seen], axis=1)
         solved = xp.linalg.solve(gram, right[:, :, None])[:, :, 0]
-        values[part] = solved[:, :width]
+        values[part, :width] = solved[:, :width]
         tent_weights[part] = solved[:, width:]
         residual = target - xp.einsum("bsk,bs->bk", columns, solved[:, :width])
         residual -= solved[:, width:] @ seen.T
