@@ -3,7 +3,7 @@
 Camera 256x256, projector grid 256x256, 1000 Bernoulli patterns (+ held-out patterns) on the
 simulated card scene, noise-free. Measured in one run:
   - ``dualpix reconstruct`` as a whole command, default settings (ROMP 15 x 10, spatial basis):
-    wall time and peak memory (max RSS of the process);
+    wall time, CPU seconds and peak memory (of the process and its children);
   - relighting error on the held-out patterns (``dualpix validate``);
   - the reference: the straightforward port of the paper (spatial basis, ROMP 15 x 10), one
     pixel at a time, correlating with every cell each iteration and solving least squares
@@ -81,14 +81,16 @@ sys.argv = ["dualpix", *sys.argv[1:]]
 try:
     runpy.run_module("dualpix", run_name="__main__")
 finally:
-    whose = (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
-    print(f"peak-kib {max(resource.getrusage(w).ru_maxrss for w in whose)}", file=sys.stderr)
+    usage = [resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
+    cpu = sum(u.ru_utime + u.ru_stime for u in usage)
+    print(f"peak-kib {max(u.ru_maxrss for u in usage)} cpu-s {cpu}", file=sys.stderr)
 """
 
 
-def run(command: list[str]) -> tuple[float, float, str]:
-    """Wall seconds, peak RSS in GiB (its own and its children's) and stdout of a dualpix
-    command run in a fresh process."""
+def run(command: list[str]) -> tuple[float, float, float, str]:
+    """Wall seconds, peak RSS in GiB and CPU seconds (its own and its children's) and stdout of
+    a dualpix command run in a fresh process. On a shared machine the CPU seconds compare two
+    rows where the wall seconds cannot (they depend on what else ran)."""
     started = time.perf_counter()
     done = subprocess.run(
         [sys.executable, "-c", PEAK, *command], capture_output=True, text=True, check=False
@@ -96,8 +98,8 @@ def run(command: list[str]) -> tuple[float, float, str]:
     seconds = time.perf_counter() - started
     if done.returncode != 0:
         raise SystemExit(f"dualpix {' '.join(command)} failed: {done.stderr.strip()}")
-    peak = int(done.stderr.strip().splitlines()[-1].split()[-1]) / 2**20
-    return seconds, peak, done.stdout
+    _, peak, _, cpu = done.stderr.strip().splitlines()[-1].split()
+    return seconds, int(peak) / 2**20, float(cpu), done.stdout
 
 
 def reference(scene, count: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray, float]:
@@ -179,7 +181,8 @@ def main() -> None:
     ]
     rows = []
     print(
-        f"{'interrefl.':>10} {'model':>7} | {'lit px':>7} {'seconds':>8} {'peak GiB':>8} "
+        f"{'interrefl.':>10} {'model':>7} | {'lit px':>7} {'seconds':>8} {'CPU s':>7} "
+        f"{'peak GiB':>8} "
         f"{'load':>5} | {'relight %':>9} {'vs T %':>7} {'struct. %':>9} {'flood %':>7} "
         f"{'sample %':>8} | "
         f"{'reference s':>11} {'sample %':>8} {'speed-up':>8}"
@@ -204,11 +207,11 @@ def main() -> None:
             out = work / f"T-{label}-{model}.npz"
             started_load = load()
             options = ["--no-global-light"] if model == "sparse" else []
-            seconds, peak, text = run(
+            seconds, peak, cpu, text = run(
                 ["reconstruct", str(scan), "--out", str(out), "--json", *options]
             )
             pixels = json.loads(text.strip().splitlines()[-1])["pixels_per_basis"]
-            _, _, text = run(["validate", str(out), str(scan), "--json"])
+            *_, text = run(["validate", str(out), str(scan), "--json"])
             report = json.loads(text.strip().splitlines()[-1])
             (transport,) = load_transports(out)
             relit = np.stack([transport.relight(light).ravel()[sample] for light in lights])
@@ -229,6 +232,7 @@ def main() -> None:
                 "model": model,
                 "lit_pixels": lit,
                 "seconds": seconds,
+                "cpu_seconds": cpu,
                 "peak_gib": peak,
                 "load_average": max(started_load, load()),
                 "relight_error_pct": 100 * report["relative_error"],
@@ -244,7 +248,7 @@ def main() -> None:
             }
             rows.append(row)
             print(
-                f"{label:>10} {model:>7} | {lit:>7} {seconds:>8.1f} {peak:>8.2f} "
+                f"{label:>10} {model:>7} | {lit:>7} {seconds:>8.1f} {cpu:>7.1f} {peak:>8.2f} "
                 f"{row['load_average']:>5.2f} | {row['relight_error_pct']:>9.2f} "
                 f"{row['random_truth_error_pct']:>7.2f} {row['structured_error_pct']:>9.2f} "
                 f"{row['flood_error_pct']:>7.2f} "
