@@ -20,8 +20,9 @@ the other in the same run:
   pairs per second; timed on a 300-pattern scan, the whole one projected from its rate: it
   would take 3.6 minutes) beside ``bitplanes=24`` (the whole scan), through ``sim://`` and
   through the virtual board over its pty;
-- the virtual board's streaming path at a 125 Hz clock, 3,000 plane edges a second (a 32x32
-  grid, 6,000 patterns, so that drawing the frames costs the host little), with and without
+- the virtual board's streaming path at a 200 Hz clock, 4,800 plane edges a second (a 32x32
+  grid, 6,000 patterns, so that drawing the frames costs the host little; a 125 Hz clock would
+  cap the whole scan's rate at 3,000 readings a second less its start), with and without
   link faults (flips, drops, a stall, a reset, a lost and a duplicated batch): the files must be
   identical;
 - the PSNR (default solver) a 10-second scan reaches with ``noise=realistic&photons=20000``
@@ -150,13 +151,13 @@ FRAMES = "offscreen?clock=60"
 TRIGGERED = "trigger=rising&integration_us=400&samples=4"
 """a reading inside a 694 us plane (24 at 60 Hz)"""
 TRIGGERED_FAST = "trigger=rising&integration_us=100&samples=2"
-"""inside a 333 us plane (24 at 125 Hz: 3,000 readings a second)"""
+"""inside a 208 us plane (24 at 200 Hz: 4,800 readings a second)"""
 TEN_SECONDS = {"frames": 300, "bitplanes": 7200}
 """patterns a 60 Hz projector shows in 10 s: 30 pairs a second, or 24 halves a frame"""
 FAULTS = "flip@40,drop@80,stall@120:0.3,reset@160,lose@200,dup@240"
-FAST = "offscreen?bitplanes=24&clock=125"
+FAST = "offscreen?bitplanes=24&clock=200"
 LINK_PLAN = ScanPlan((32, 32), 6000, seed=0)
-LINK = "32x32, bitplanes=24 @125 Hz, board"
+LINK = "32x32, bitplanes=24 @200 Hz, board"
 
 
 def _timed(plan: ScanPlan, url: str, spec: str, out: Path) -> dict:
@@ -210,7 +211,7 @@ def _link_row(folder: Path, name: str, faults: str | None) -> dict:
 
 
 def link_rows(folder: Path) -> dict:
-    """The streaming path at 3,000 edges a second, without and with link faults."""
+    """The streaming path at 4,800 edges a second, without and with link faults."""
     rows = {LINK: _link_row(folder, "v1.h5", None)}
     faulty = _link_row(folder, "v2.h5", FAULTS)
     faulty["identical_to_fault_free"] = _same_measurements(folder / "v1.h5", folder / "v2.h5")
