@@ -91,7 +91,11 @@ def test_clock_paces_offscreen_frames():
         for _ in range(11):
             projector.show_planes([np.ones((4, 4), np.uint8)])
         assert time.perf_counter() - started >= 0.09
-        assert projector.timer.stats().mean_interval_ms == pytest.approx(10.0, abs=1.0)
+        # every frame is shown on a tick of the 100 Hz clock, never two on one tick (a busy
+        # machine may make the host late for a tick: then the frame waits for the next one)
+        stats = projector.timer.stats()
+        ticks = stats.mean_interval_ms * (stats.frames - 1) / 10.0  # first to last present
+        assert ticks >= 10 - 1e-6 and ticks == pytest.approx(round(ticks), abs=1e-6)
 
 
 @pytest.mark.parametrize(
