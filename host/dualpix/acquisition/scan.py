@@ -338,8 +338,9 @@ def _scan(mode, plan, url, projector_spec, out: Path, options: ScanOptions) -> S
             if options.resume:
                 writer, again = AcquisitionWriter.reopen(out), 0
             else:
-                created = _create(mode, plan, setup, placement, projector, sensor, out, options)
-                writer, again = created
+                writer, again = _create(
+                    mode, plan, setup, placement, projector, sensor, out, options
+                )
             with writer, ProgressBar("scan", options.progress) as bar:
                 resumed_from = (
                     writer.completed + writer.validation_completed + writer.structured_completed
