@@ -16,6 +16,7 @@ core held by another process stalls the whole product (measured: docs/performanc
 'Design measurements').
 """
 
+import ctypes
 import os
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -78,6 +79,35 @@ def one_blas_thread() -> threadpool_limits:
     """BLAS on one thread (until the returned limiter is left, if used as a context): for
     processes that each take a core, and for results that must not depend on the load."""
     return threadpool_limits(limits=1, user_api="blas")
+
+
+def worker_process() -> None:
+    """Set up a process that solves blocks and nothing else: BLAS on one thread (see above),
+    freed memory kept for reuse (``keep_freed_memory``)."""
+    one_blas_thread()
+    keep_freed_memory()
+
+
+KEPT_BYTES = 1 << 30
+"""allocations below this come from the heap, and this much freed memory is kept, in a worker
+process (glibc's defaults: 32 MiB at most, and 128 KiB)"""
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+
+
+def keep_freed_memory() -> None:
+    """Large arrays from this process's heap, kept there when freed (glibc; elsewhere nothing).
+
+    A block's pursuit makes the same tens-of-MiB temporaries again and again; glibc maps each
+    afresh and the kernel zeroes its pages, which was 10-14 % of a block's CPU time (measured:
+    docs/performance.md, 'Where the time of a block goes'). Kept, they reuse the same pages.
+    It changes how the whole process allocates, so only processes made to solve blocks call it.
+    """
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # not glibc
+        return
+    mallopt(_M_MMAP_THRESHOLD, KEPT_BYTES)
+    mallopt(_M_TRIM_THRESHOLD, KEPT_BYTES)
 
 
 BLOCK_ELEMENTS = 1 << 21

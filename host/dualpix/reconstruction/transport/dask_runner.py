@@ -14,7 +14,7 @@ from contextlib import contextmanager
 from typing import Any
 
 from dualpix.errors import DualpixError
-from dualpix.reconstruction.backend import one_blas_thread
+from dualpix.reconstruction.backend import keep_freed_memory, one_blas_thread
 from dualpix.reconstruction.transport.blocks import BlockOutput, BlockProblem, Runner, Task
 
 AHEAD = 4
@@ -50,6 +50,7 @@ def dask_runner(
                 silence_logs=logging.ERROR,
             )
             client = Client(cluster)
+            client.run(keep_freed_memory)  # its own workers only: a shared cluster's stay as set
     except (OSError, TimeoutError) as error:
         raise DualpixError(f"cannot reach the dask scheduler at {scheduler}: {error}") from None
     try:

@@ -5,7 +5,7 @@ import os
 from collections.abc import Iterable, Iterator
 from typing import Any
 
-from dualpix.reconstruction.backend import one_blas_thread
+from dualpix.reconstruction.backend import one_blas_thread, worker_process
 from dualpix.reconstruction.transport.blocks import BlockOutput, BlockProblem, Runner, Task
 
 _SHARED: BlockProblem | None = None
@@ -18,8 +18,9 @@ def local_runner(problem: BlockProblem) -> Runner:
     Processes, not threads: the batched pursuit makes many small numpy calls, which hold the
     GIL, so threads only slow it down (measured: docs/performance.md, 'Design measurements').
     Each process keeps BLAS to one thread, as dask workers do, so a block's arithmetic and
-    result are the same wherever it runs; results come back in task order (``imap``), so the
-    process count (``os.cpu_count()``; one core solves in this process) changes the time only
+    result are the same wherever it runs, and keeps its freed memory for reuse
+    (``backend.worker_process``); results come back in task order (``imap``), so the process
+    count (``os.cpu_count()``; one core solves in this process) changes the time only
     (tested: tests/test_deterministic.py). A GPU is driven from this process alone.
     """
     count = os.cpu_count() or 1
@@ -35,7 +36,7 @@ def local_runner(problem: BlockProblem) -> Runner:
         _SHARED = problem
         try:
             context = multiprocessing.get_context("fork")
-            with context.Pool(count, initializer=one_blas_thread) as pool:
+            with context.Pool(count, initializer=worker_process) as pool:
                 yield from pool.imap(_solve_shared, tasks)
         finally:
             _SHARED = None
