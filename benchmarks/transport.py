@@ -19,6 +19,9 @@ scene's true T, over all camera pixels (``relight %`` is against the scan's phot
 ``dualpix validate`` measures it: with camera noise, that includes the photographs' own).
 ``--noise F`` adds camera noise: Gaussian, F x the brightest half-lit pixel,
 to every image of the scan.
+``--pattern-family`` scans with another family's rows (``hadamard-scrambled``: any grid, and
+``dualpix reconstruct`` takes its products through the fast transform); the reference port
+uses the same rows.
 The load average is printed with every row: timings on a shared machine are only as good as
 the load lets them be. Prints a table, then one JSON line with every figure.
 
@@ -38,7 +41,7 @@ import numpy as np
 
 from dualpix.io.acquisition_file import read_acquisition
 from dualpix.io.acquisition_writer import AcquisitionWriter
-from dualpix.patterns import bernoulli_signs, halves, pack_signs
+from dualpix.patterns import FAMILIES, PatternSet, bernoulli_signs, halves, pack_signs
 from dualpix.reconstruction.solvers import comparable_group
 from dualpix.reconstruction.transport.light_transport import load_transports
 from dualpix_sim.scenes import fit_to_region, load_scene
@@ -49,17 +52,19 @@ REFERENCE_SAMPLE = 100
 BATCH = 50
 
 
-def write_scan(path: Path, scene, count: int, noise: float, seed: int = 1) -> None:
+def write_scan(path: Path, scene, patterns: PatternSet, noise: float) -> None:
     """Camera images of ``scene`` under both halves of every pattern, with Gaussian noise of
-    ``noise`` x the brightest half-lit pixel (0: noise-free)."""
+    ``noise`` x the brightest half-lit pixel (0: noise-free). The held-out rows are the seed's
+    Bernoulli rows for every family, as ``dualpix scan`` makes them."""
     grid = scene.projector_shape
     camera = scene.camera_shape
-    signs = bernoulli_signs(seed, grid, count)
-    held = bernoulli_signs(seed, grid, HELD_OUT, start=count)
+    seed = patterns.seed
+    signs = patterns.signs()
+    held = bernoulli_signs(seed, grid, HELD_OUT, start=patterns.count)
     rng = np.random.default_rng(seed)
     sigma = noise * float(scene.render(np.full(grid[0] * grid[1], 0.5)).max())
     with AcquisitionWriter(
-        path, "transport", grid, seed, pack_signs(signs), camera, None, pack_signs(held)
+        path, "transport", grid, seed, patterns, camera, None, pack_signs(held)
     ) as writer:
         writer.write_dataset("dark", np.zeros(camera, np.float32))
         for rows, append in ((signs, writer.append), (held, writer.append_validation)):
@@ -102,11 +107,10 @@ def run(command: list[str]) -> tuple[float, float, float, str]:
     return seconds, int(peak) / 2**20, float(cpu), done.stdout
 
 
-def reference(scene, count: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray, float]:
+def reference(scene, patterns: PatternSet) -> tuple[np.ndarray, np.ndarray, float]:
     """The faithful port on a random sample of lit pixels: the sample, its rows of T and the
     seconds per pixel. Full correlations and a fresh least-squares solve every iteration."""
-    grid = scene.projector_shape
-    signs = bernoulli_signs(seed, grid, count).astype(np.float64)
+    signs = patterns.signs().astype(np.float64)
     lit = scene.lit_pixels()
     sample = np.random.default_rng(0).choice(lit, min(REFERENCE_SAMPLE, len(lit)), replace=False)
     rows = np.zeros((len(sample), signs.shape[1]))
@@ -168,6 +172,7 @@ def main() -> None:
     parser.add_argument("--patterns", type=int, default=1000)
     parser.add_argument("--scene", choices=SCENES, default="card")
     parser.add_argument("--noise", type=float, default=0.0)
+    parser.add_argument("--pattern-family", choices=FAMILIES, default="bernoulli")
     parser.add_argument(
         "--interreflection", choices=("both", "on", "off"), default="both", help="scenes to run"
     )
@@ -198,8 +203,9 @@ def main() -> None:
                     args.scene, (args.camera, args.camera), (args.grid, args.grid), **options
                 )
                 scan = work / f"scan-{label}.h5"
-                write_scan(scan, scene, args.patterns, args.noise)
-                sample, reference_rows, per_pixel = reference(scene, args.patterns)
+                patterns = PatternSet(args.pattern_family, (args.grid, args.grid), args.patterns, 1)
+                write_scan(scan, scene, patterns, args.noise)
+                sample, reference_rows, per_pixel = reference(scene, patterns)
                 lights, photos = held_out(scan, sample)
                 reference_error = relative_error(lights @ reference_rows.T, photos)
                 scenes[label] = (scene, scan, sample, lights, photos, per_pixel, reference_error)
@@ -263,6 +269,7 @@ def main() -> None:
         "patterns": args.patterns,
         "scene": args.scene,
         "noise": args.noise,
+        "pattern_family": args.pattern_family,
     }
     print(json.dumps({"benchmark": "transport", **size, "rows": rounded}))
 

@@ -9,6 +9,7 @@ from dualpix.reconstruction.backend import array_module
 from dualpix.reconstruction.operators import make_basis
 from dualpix.reconstruction.solvers.batched import Rule
 from dualpix.reconstruction.transport import blocks
+from dualpix.reconstruction.transport.atoms import DenseAtoms
 from dualpix.reconstruction.transport.block_solver import solve_block, solve_in_bases
 from dualpix.reconstruction.transport.blocks import BlockProblem
 from dualpix.reconstruction.transport.global_light import global_model
@@ -61,10 +62,10 @@ def _problem(seed: int = 4):
 
 def test_the_solver_needs_only_what_cupy_has():
     signs, _, y = _problem()
-    atoms = np.ascontiguousarray(signs.T)
-    arguments = (atoms, y, np.full(len(y), 1e-6), GRID, Rule("romp", 150, 15, 10), 300, 0.1)
-    expected = solve_block(*arguments, np)
-    restricted = solve_block(*arguments, CupyLike())
+    atoms = DenseAtoms(np.ascontiguousarray(signs.T))
+    arguments = (y, np.full(len(y), 1e-6), GRID, Rule("romp", 150, 15, 10), 300, 0.1)
+    expected = solve_block(atoms, *arguments, np)
+    restricted = solve_block(atoms.on(CupyLike()), *arguments, CupyLike())
     for name in ("cells", "values", "size", "stopped"):
         np.testing.assert_array_equal(getattr(restricted, name), getattr(expected, name))
 
@@ -77,12 +78,13 @@ def test_choosing_between_bases_needs_only_what_cupy_has():
         row[:] = np.exp(-((yy - centre) ** 2 + (xx - 16) ** 2) / 50.0).ravel()
     y = (truth @ signs.T.astype(np.float64)).astype(np.float32)
     bases = [make_basis(name, GRID) for name in ("identity", "db8")]
-    atoms = [np.ascontiguousarray(basis.analyze_rows(signs).T) for basis in bases]
+    atoms = [DenseAtoms(np.ascontiguousarray(basis.analyze_rows(signs).T)) for basis in bases]
     totals = [basis.forward(np.ones(GRID[0] * GRID[1], np.float32)) for basis in bases]
-    arguments = (atoms, totals, y, np.full(len(y), 1e-6), truth.sum(axis=1), GRID)
+    arguments = (totals, y, np.full(len(y), 1e-6), truth.sum(axis=1), GRID)
     arguments += (Rule("romp", 150, 15, 10), 300, 0.1)
-    expected, chosen = solve_in_bases(*arguments, np)
-    restricted, restricted_chosen = solve_in_bases(*arguments, CupyLike())
+    expected, chosen = solve_in_bases(atoms, *arguments, np)
+    on_cupy = [one.on(CupyLike()) for one in atoms]
+    restricted, restricted_chosen = solve_in_bases(on_cupy, *arguments, CupyLike())
     assert 0 < chosen.sum() < len(y)
     np.testing.assert_array_equal(restricted_chosen, chosen)
     for name in ("cells", "values", "size", "stopped", "error"):
@@ -101,7 +103,7 @@ def test_the_global_part_needs_only_what_cupy_has(monkeypatch):
     up, down = lit @ truth.T, (1.0 - lit) @ truth.T
     y = (up - down).T.astype(np.float32)
     flood = up.mean(axis=0) + down.mean(axis=0)
-    atoms = np.ascontiguousarray(signs.T)
+    atoms = DenseAtoms(np.ascontiguousarray(signs.T))
     totals = np.ones(GRID[0] * GRID[1], np.float32)
     seen = global_model(signs, GRID, None).seen
     rule = Rule("romp", 150, 15, 3)  # short: pixels that end at it are pursued again

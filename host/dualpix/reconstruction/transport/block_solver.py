@@ -143,7 +143,8 @@ def solve_block(
     xp: Any = np,
     correlations: Any = None,
 ) -> BlockSolution:
-    """Reflectance functions of a block: ``atoms`` Aᵀ (n, k) float32, ``y`` (B, k), ``tol`` (B,).
+    """Reflectance functions of a block: ``atoms`` Aᵀ (n, k; ``transport.atoms``), ``y`` (B, k),
+    ``tol`` (B,).
 
     ``layout`` is the basis's 2-D coefficient layout (the pattern grid), ``pool`` the cells per
     pixel, ``held_back`` the share of rows held back to decide where pursuits stop (0: none).
@@ -152,7 +153,7 @@ def solve_block(
     y = y.astype(xp.float32)
     fit = y.shape[1] - held_back_rows(y.shape[1], held_back) if held_back > 0 else None
     if correlations is None:
-        correlations = xp.abs(xp.matmul(y, atoms.T))
+        correlations = xp.abs(atoms.correlate(y))
     pools = _pools(correlations, *_seeds(correlations, y, xp), layout, pool, xp)
     best = _pursue(atoms, pools, y, tol, rule, fit, xp)
     scale = row_norms(y[:, fit:] if fit is not None else y, xp)
@@ -161,7 +162,7 @@ def solve_block(
         todo = todo[(best.stopped[todo] != TOLERANCE) & (best.stopped[todo] != _BUDGET)]
         if len(todo) == 0:
             break
-        correlations = xp.abs(xp.matmul(best.residual[todo], atoms.T))
+        correlations = xp.abs(atoms.correlate(best.residual[todo]))
         seeds, found = _seeds(correlations, best.residual[todo], xp)
         hidden = xp.flatnonzero(found.any(axis=1))
         todo, correlations = todo[hidden], correlations[hidden]
@@ -189,7 +190,7 @@ def _pursue(
     for start in range(0, len(pools), BATCH):
         chunk = pools[start : start + BATCH]
         result = batch_pursuit(
-            xp.take(atoms, chunk, axis=0),
+            atoms.take(chunk),
             y[start : start + BATCH],
             tol[start : start + BATCH],
             rule,

@@ -14,6 +14,7 @@ import numpy as np
 
 from dualpix.reconstruction.backend import array_module, to_host
 from dualpix.reconstruction.solvers.batched import Rule
+from dualpix.reconstruction.transport.atoms import DenseAtoms, HadamardAtoms
 from dualpix.reconstruction.transport.block_solver import held_back_rows, solve_in_bases
 from dualpix.reconstruction.transport.global_light import fit_global
 
@@ -42,11 +43,11 @@ Runner = Callable[[Iterable[Task]], Iterator[tuple[Any, BlockOutput]]]
 
 @dataclass
 class BlockProblem:
-    """What every block shares: Aᵀ (n x k float32) and Ψ 1 (n,) in each candidate basis, their
-    2-D layout (the pattern grid), the solver settings and, for a global part, what the
+    """What every block shares: Aᵀ (n x k, ``transport.atoms``) and Ψ 1 (n,) in each candidate
+    basis, their 2-D layout (the pattern grid), the solver settings and, for a global part, what the
     patterns see of its tents (``GlobalModel.seen``; None: sparse rows only)."""
 
-    atoms: tuple[np.ndarray, ...]
+    atoms: tuple[DenseAtoms | HadamardAtoms, ...]
     totals: tuple[np.ndarray, ...]
     layout: tuple[int, int]
     rule: Rule
@@ -59,12 +60,12 @@ class BlockProblem:
     def _device_arrays(self, xp: Any) -> tuple:
         """Aᵀ and Ψ 1 per basis, ``seen`` and what the tents' light correlates with in the first
         basis, (A Wᵀ)ᵀ Aᵀ (m, n) float32, on the array module (made once per process)."""
-        atoms = [xp.asarray(atoms) for atoms in self.atoms]
+        atoms = [atoms.on(xp) for atoms in self.atoms]
         totals = [xp.asarray(totals) for totals in self.totals]
         if self.seen is None:
             return atoms, totals, None, None
         seen = xp.asarray(self.seen)
-        tents_screened = xp.matmul(seen[1:].T.astype(xp.float32), atoms[0].T)
+        tents_screened = atoms[0].correlate(seen[1:].T.astype(xp.float32))
         return atoms, totals, seen, tents_screened
 
     def __getstate__(self) -> dict:
@@ -99,7 +100,7 @@ class BlockProblem:
             solution, basis = pursue(y, tol, flood)
             weights = xp.zeros((len(y), 0), dtype=xp.float32)
         else:
-            screened = xp.matmul(y, atoms[0].T)  # kept: the second pursuit's is derived from it
+            screened = atoms[0].correlate(y)  # kept: the second pursuit's is derived from it
             solution, basis = pursue(y, tol, flood, screened)
             solution, basis, weights = fit_global(
                 solution,

@@ -35,6 +35,7 @@ import numpy as np
 import scipy.sparse
 
 from dualpix.errors import DualpixError
+from dualpix.reconstruction.operators import HadamardOperator
 from dualpix.reconstruction.solvers.batched import STOP_REASONS, row_norms
 from dualpix.reconstruction.transport.block_solver import (
     BATCH,
@@ -104,12 +105,15 @@ def tents(shape: tuple[int, int], nodes: tuple[int, int]) -> np.ndarray:
     return functions.astype(np.float32)
 
 
-def global_model(signs: np.ndarray, shape: tuple[int, int], nodes: int | None) -> GlobalModel:
-    """The tents for this scan's pattern grid and what its k patterns (k x n ±1) see of them.
+def global_model(
+    patterns: np.ndarray | HadamardOperator, shape: tuple[int, int], nodes: int | None
+) -> GlobalModel:
+    """The tents for this scan's pattern grid and what its k patterns see of them: ``patterns``
+    is the k x n ±1 matrix, or the fast operator of Hadamard rows (never formed).
 
     ``nodes`` per side; None chooses it from the number of patterns (:func:`node_count`).
     """
-    k = signs.shape[0]
+    k = patterns.shape[0]
     if nodes is None:
         counts = (node_count(shape[0], k), node_count(shape[1], k))
     elif not 1 <= nodes <= min(shape):
@@ -120,11 +124,13 @@ def global_model(signs: np.ndarray, shape: tuple[int, int], nodes: int | None) -
     else:
         counts = (nodes, nodes)
     functions = tents(shape, counts)
-    sparse = scipy.sparse.csr_matrix(functions.astype(np.float64))  # 4 tents per cell at most
     seen = np.empty((k + 1, len(functions)))
     seen[0] = np.sqrt(k) * functions.sum(axis=1, dtype=np.float64)
-    # a sparse product: one thread, so the same bits at any core count
-    seen[1:] = (sparse @ np.asarray(signs, dtype=np.float64).T).T
+    if isinstance(patterns, HadamardOperator):  # its bits depend on the shapes alone
+        seen[1:] = patterns.forward(functions.T.astype(np.float64))
+    else:  # a sparse product (4 tents per cell at most): one thread, the same bits anywhere
+        sparse = scipy.sparse.csr_matrix(functions.astype(np.float64))
+        seen[1:] = (sparse @ np.asarray(patterns, dtype=np.float64).T).T
     return GlobalModel(functions, seen)
 
 
@@ -289,7 +295,7 @@ def _joint_fit(
             if len(rows) == 0:
                 continue
             chosen = cells[rows]
-            columns[rows, :, 1:] = atoms[index][chosen]
+            columns[rows, :, 1:] = atoms[index].take(chosen)
             columns[rows, :, 0] = weight * totals[index][chosen]
         columns *= present[:, :, None]
         target = augmented[part].astype(xp.float64)

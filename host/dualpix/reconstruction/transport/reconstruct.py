@@ -26,8 +26,15 @@ from dualpix.reconstruction.backend import (
     one_blas_thread,
 )
 from dualpix.reconstruction.noise import differential_noise
-from dualpix.reconstruction.operators import ANALYSIS_CHUNK, Basis, make_basis
+from dualpix.reconstruction.operators import (
+    ANALYSIS_CHUNK,
+    Basis,
+    HadamardOperator,
+    acquisition_operator,
+    make_basis,
+)
 from dualpix.reconstruction.solvers.batched import STOP_REASONS, Rule
+from dualpix.reconstruction.transport.atoms import DenseAtoms, HadamardAtoms
 from dualpix.reconstruction.transport.block_solver import RESIDUAL_FLOOR
 from dualpix.reconstruction.transport.blocks import BlockProblem, Runner
 from dualpix.reconstruction.transport.global_light import global_model, shared_weights
@@ -141,7 +148,7 @@ class Channel(NamedTuple):
 
 
 def reconstruct_transport(
-    signs: np.ndarray,
+    signs: np.ndarray | HadamardOperator,
     measurements: np.ndarray,
     noise: np.ndarray,
     projector_shape: tuple[int, int],
@@ -151,7 +158,8 @@ def reconstruct_transport(
 ) -> TransportResult:
     """Solve yᵢ = A tᵢ for every pixel column of ``measurements`` (k x r).
 
-    ``signs`` is the k x n ±1 pattern matrix, ``noise`` the per-pixel noise level (r,),
+    ``signs`` is the k x n ±1 pattern matrix (or, for Walsh-Hadamard rows, their fast operator:
+    then Aᵀ is never formed in the spatial basis), ``noise`` the per-pixel noise level (r,),
     ``flood`` the per-pixel flood-lit value (r,), which the global part and ``basis="auto"``
     need (without it, rows are sparse only). ``progress(done, total)`` is called after each
     block.
@@ -162,7 +170,7 @@ def reconstruct_transport(
 
 
 def _reconstruct(
-    signs: np.ndarray,
+    patterns: np.ndarray | HadamardOperator,
     channels: Iterable[Channel],
     projector_shape: tuple[int, int],
     settings: TransportSettings,
@@ -170,12 +178,13 @@ def _reconstruct(
 ) -> Iterator[TransportResult]:
     """Each channel solved in turn with one Aᵀ per basis and one runner."""
     bases = [make_basis(name, projector_shape) for name in settings.bases]
+    n = patterns.shape[1]
     with fixed_products() as products:  # the same Aᵀ bits at any load and core count
-        atoms = tuple(_atoms(signs, basis, products) for basis in bases)
-        totals = tuple(basis.forward(np.ones(signs.shape[1], np.float32)) for basis in bases)
-    pool = min(signs.shape[1], settings.pool or 2 * settings.sparsity)
+        atoms = tuple(_atoms(patterns, basis, settings.array_device, products) for basis in bases)
+        totals = tuple(basis.forward(np.ones(n, np.float32)) for basis in bases)
+    pool = min(n, settings.pool or 2 * settings.sparsity)
     model = (
-        global_model(signs, projector_shape, settings.global_nodes)
+        global_model(patterns, projector_shape, settings.global_nodes)
         if settings.global_light
         else None
     )
@@ -196,7 +205,7 @@ def _reconstruct(
                     "basis auto compares bases on each pixel's flood-lit value too: give flood, "
                     "the mean of y₊ + y₋ less twice the dark level"
                 )
-            result = _solve_channel(run, signs.shape, channel, settings.block, progress)
+            result = _solve_channel(run, patterns.shape, channel, settings.block, progress)
             if result.global_weights is not None:
                 with one_blas_thread():  # the same bits at any core count
                     weights = shared_weights(result.global_weights, channel.noise, model.seen)
@@ -283,15 +292,22 @@ def _solve_channel(
     )
 
 
-def _atoms(signs: np.ndarray, basis: Basis, products: Products) -> np.ndarray:
-    """Aᵀ as a C-ordered n x k float32 array: row j is atom j seen through every pattern.
-    Patterns are analysed in blocks of whole analysis chunks on ``products``' threads (the
-    bits of one call on all of them)."""
-    patterns = np.asarray(signs, dtype=np.float32)
+def _atoms(
+    patterns: np.ndarray | HadamardOperator, basis: Basis, array_device: str, products: Products
+) -> DenseAtoms | HadamardAtoms:
+    """Aᵀ: row j is atom j seen through every pattern. Hadamard rows in the spatial basis on the
+    CPU are never formed (``HadamardAtoms``); otherwise a C-ordered n x k float32 array, the
+    patterns analysed in blocks of whole analysis chunks on ``products``' threads (the bits of
+    one call on all of them)."""
+    if isinstance(patterns, HadamardOperator):
+        if basis.name == "identity" and array_device == "cpu":
+            return HadamardAtoms(patterns)
+        patterns = patterns.matrix
+    patterns = np.asarray(patterns, dtype=np.float32)
     if basis.name != "identity":
         out = np.empty(patterns.shape, np.float32)
         patterns = products.by_rows(basis.analyze_rows, patterns, out, ANALYSIS_CHUNK)
-    return np.ascontiguousarray(patterns.T)
+    return DenseAtoms(np.ascontiguousarray(patterns.T))
 
 
 def transport_from_scan(
@@ -308,7 +324,8 @@ def transport_from_scan(
     k = len(positive)
     camera_shape = positive.shape[1:3]
     channels = positive.shape[3] if positive.ndim == 4 else 1
-    signs = acquisition.signs(np.float32)
+    operator = acquisition_operator(acquisition)  # Hadamard rows: the transform, no k x n
+    patterns = operator if isinstance(operator, HadamardOperator) else operator.matrix
     bases = tuple(
         (name, None if name == "identity" else make_basis(name, acquisition.pattern_shape).level)
         for name in settings.bases
@@ -326,7 +343,7 @@ def transport_from_scan(
             flood -= 2.0 * dark_level.reshape(-1)
             yield Channel(up - down, differential_noise(up, down), flood)
 
-    results = _reconstruct(signs, channel_data(), acquisition.pattern_shape, settings, progress)
+    results = _reconstruct(patterns, channel_data(), acquisition.pattern_shape, settings, progress)
     shapes = (camera_shape, acquisition.pattern_shape)
     transports = []
     for result in results:

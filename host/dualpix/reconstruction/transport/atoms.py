@@ -1,0 +1,87 @@
+"""Aᵀ of a transport scan (n x k): the atoms that every pixel's pursuit chooses among.
+
+A pursuit asks two things of it: y Aᵀ for a block's measurements or residuals (B, n), which
+screens every cell, and some of its rows, the atoms of a pool (..., k). ``DenseAtoms`` holds
+Aᵀ whole, as float32 on the array module: any patterns, any basis. ``HadamardAtoms`` never
+forms it, for Walsh-Hadamard rows in the spatial basis: y Aᵀ is a fast transform of each
+pixel's measurements, O(N log N) instead of O(k n), and an atom is the product of two small
+tables (the Kronecker split of H_N, below). Both give ±1 atoms exactly; their screening
+products differ in rounding only.
+"""
+
+from typing import Any
+
+import numpy as np
+
+from dualpix.patterns.walsh import fwht_columns, hadamard_entries
+from dualpix.reconstruction.operators import HadamardOperator
+
+READ_BACK = 256
+"""cells read out of the transform at a time: their rows stay in cache while they are turned
+into columns of the (B, n) result (2.4x faster than one gather and transpose at Fig. 2 size)"""
+
+
+class DenseAtoms:
+    """Aᵀ as a C-ordered (n, k) float32 array on the array module ``xp``."""
+
+    def __init__(self, matrix: Any, xp: Any = np):
+        self.matrix = matrix
+        self.xp = xp
+        self.shape = matrix.shape
+
+    def on(self, xp: Any) -> "DenseAtoms":
+        """The same atoms on another array module."""
+        return DenseAtoms(xp.asarray(self.matrix), xp)
+
+    def correlate(self, y: Any) -> Any:
+        """y Aᵀ (B, n) float32 for rows y (B, k) float32."""
+        return self.xp.matmul(y, self.matrix.T)
+
+    def take(self, cells: Any) -> Any:
+        """The atoms of ``cells`` (any shape of indices), (*cells.shape, k) float32."""
+        return self.xp.take(self.matrix, cells, axis=0)
+
+
+class HadamardAtoms:
+    """Aᵀ of rows of H_N at the cells' columns (``HadamardOperator``), numpy only.
+
+    H_N = H_high ⊗ H_low when each index is split into its high and low bits, so the entry at
+    row r, column c is H[r_high, c_high] · H[r_low, c_low]: the atom of a cell is the product
+    of a row of each of two tables of the scan's k rows, √N x k entries each (2 x 1 MB at the
+    Fig. 2 size, where Aᵀ would be 262 MB).
+    """
+
+    def __init__(self, patterns: HadamardOperator):
+        self.patterns = patterns
+        self.shape = patterns.shape[::-1]
+        self.xp = np
+        self.low_bits = (patterns.length.bit_length() - 1) // 2
+        rows = patterns.rows
+        low = np.arange(1 << self.low_bits)
+        high = np.arange(patterns.length >> self.low_bits)
+        self.low = hadamard_entries(low, rows & (len(low) - 1)).astype(np.float32)
+        self.high = hadamard_entries(high, rows >> self.low_bits).astype(np.float32)
+
+    def on(self, xp: Any) -> "HadamardAtoms":
+        if xp is not np:
+            raise ValueError("Hadamard atoms run on numpy; give the GPU DenseAtoms")
+        return self
+
+    def correlate(self, y: Any) -> np.ndarray:
+        """y Aᵀ: each row of y placed at the scan's rows of a length-N signal, transformed (H is
+        symmetric), read at the cells' columns."""
+        patterns = self.patterns
+        signal = np.zeros((patterns.length, len(y)), dtype=np.float32)
+        signal[patterns.rows] = np.asarray(y, dtype=np.float32).T
+        fwht_columns(signal)
+        out = np.empty((len(y), len(patterns.positions)), dtype=np.float32)
+        for first in range(0, out.shape[1], READ_BACK):
+            cells = patterns.positions[first : first + READ_BACK]
+            out[:, first : first + len(cells)] = signal[cells].T
+        return out
+
+    def take(self, cells: Any) -> np.ndarray:
+        columns = self.patterns.positions[cells]
+        atoms = np.take(self.high, columns >> self.low_bits, axis=0)
+        atoms *= np.take(self.low, columns & (len(self.low) - 1), axis=0)
+        return atoms
