@@ -18,10 +18,10 @@ from dualpix.reconstruction.transport.reconstruct import TransportSettings, reco
 GRID = (32, 32)
 CUPY_HAS = {
     "abs", "all", "any", "arange", "argmax", "argpartition", "argsort", "asarray",
-    "broadcast_to", "concatenate", "cumsum", "diagonal", "einsum", "eye", "flatnonzero",
-    "float32", "float64", "full", "inf", "int8", "int64", "matmul", "max", "maximum", "mean",
-    "minimum", "nonzero", "ones", "pad", "searchsorted", "sqrt", "sum", "take", "take_along_axis",
-    "uint8", "where", "zeros", "zeros_like",
+    "ascontiguousarray", "broadcast_to", "concatenate", "cumsum", "diagonal", "einsum", "empty",
+    "eye", "flatnonzero", "float32", "float64", "full", "inf", "int8", "int64", "matmul", "max",
+    "maximum", "mean", "minimum", "nonzero", "ones", "pad", "searchsorted", "sqrt", "sum", "take",
+    "take_along_axis", "uint8", "where", "zeros", "zeros_like",
 }  # fmt: skip
 """what the solver may call on its array module: each is in CuPy's documented API"""
 

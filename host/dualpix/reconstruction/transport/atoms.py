@@ -21,6 +21,10 @@ READ_BACK = 256
 into columns of the (B, n) result (2.4x faster than one gather and transpose at Fig. 2 size)"""
 
 
+WIDENED_CELLS = 4096
+"""atoms widened to float64 at a time for a float64 product (a slice, not a copy of Aᵀ)"""
+
+
 class DenseAtoms:
     """Aᵀ as a C-ordered (n, k) float32 array on the array module ``xp``."""
 
@@ -36,6 +40,15 @@ class DenseAtoms:
     def correlate(self, y: Any) -> Any:
         """y Aᵀ (B, n) float32 for rows y (B, k) float32."""
         return self.xp.matmul(y, self.matrix.T)
+
+    def correlate_exactly(self, y: Any) -> Any:
+        """y Aᵀ (B, n) in float64, Aᵀ widened a slice of cells at a time."""
+        xp = self.xp
+        out = xp.empty((len(y), self.shape[0]), dtype=xp.float64)
+        for first in range(0, self.shape[0], WIDENED_CELLS):
+            part = self.matrix[first : first + WIDENED_CELLS].astype(xp.float64)
+            out[:, first : first + len(part)] = xp.matmul(y, part.T)
+        return out
 
     def take(self, cells: Any) -> Any:
         """The atoms of ``cells`` (any shape of indices), (*cells.shape, k) float32."""
@@ -67,18 +80,22 @@ class HadamardAtoms:
             raise ValueError("Hadamard atoms run on numpy; give the GPU DenseAtoms")
         return self
 
-    def correlate(self, y: Any) -> np.ndarray:
+    def correlate(self, y: Any, dtype: type = np.float32) -> np.ndarray:
         """y Aᵀ: each row of y placed at the scan's rows of a length-N signal, transformed (H is
         symmetric), read at the cells' columns."""
         patterns = self.patterns
-        signal = np.zeros((patterns.length, len(y)), dtype=np.float32)
-        signal[patterns.rows] = np.asarray(y, dtype=np.float32).T
+        signal = np.zeros((patterns.length, len(y)), dtype=dtype)
+        signal[patterns.rows] = np.asarray(y, dtype=dtype).T
         fwht_columns(signal)
-        out = np.empty((len(y), len(patterns.positions)), dtype=np.float32)
+        out = np.empty((len(y), len(patterns.positions)), dtype=dtype)
         for first in range(0, out.shape[1], READ_BACK):
             cells = patterns.positions[first : first + READ_BACK]
             out[:, first : first + len(cells)] = signal[cells].T
         return out
+
+    def correlate_exactly(self, y: Any) -> np.ndarray:
+        """y Aᵀ (B, n) in float64."""
+        return self.correlate(y, np.float64)
 
     def take(self, cells: Any) -> np.ndarray:
         columns = self.patterns.positions[cells]

@@ -127,6 +127,22 @@ def _relight_score(solution: BlockSolution, totals: Any, flood: Any, rows: int, 
     return (predicted - flood) ** 2 + solution.error**2 / rows
 
 
+def unpursued(y: Any, held_rows: int, xp: Any) -> BlockSolution:
+    """Every pixel of a block as a pursuit that found nothing: its residual is y, its error the
+    norm of its held-back rows (of all rows without any)."""
+    count = len(y)
+    y = y.astype(xp.float32)
+    return BlockSolution(
+        xp.zeros((count, 1), dtype=xp.int64),
+        xp.zeros((count, 1), dtype=xp.float64),
+        xp.zeros(count, dtype=xp.int64),
+        xp.zeros(count, dtype=xp.int64),
+        xp.zeros(count, dtype=xp.int8),
+        y,
+        row_norms(y[:, y.shape[1] - held_rows :] if held_rows else y, xp),
+    )
+
+
 def held_back_rows(k: int, held_back: float) -> int:
     """How many of the k rows a pursuit holds back to decide where it stops (0: none)."""
     return round(held_back * k) if held_back > 0 else 0

@@ -15,8 +15,17 @@ import numpy as np
 from dualpix.reconstruction.backend import array_module, to_host
 from dualpix.reconstruction.solvers.batched import Rule
 from dualpix.reconstruction.transport.atoms import DenseAtoms, HadamardAtoms
-from dualpix.reconstruction.transport.block_solver import held_back_rows, solve_in_bases
+from dualpix.reconstruction.transport.block_solver import (
+    held_back_rows,
+    replace_rows,
+    solve_in_bases,
+    unpursued,
+)
 from dualpix.reconstruction.transport.global_light import fit_global
+
+SPREAD = 2.0
+"""a row spread over more than this many times the atom budget in cells skips the sparse
+pursuit (``BlockProblem._spread``; measured: docs/performance.md, 'Global light')"""
 
 
 class BlockOutput(NamedTuple):
@@ -58,15 +67,33 @@ class BlockProblem:
     _on_device: Any = field(default=None, init=False, repr=False, compare=False)
 
     def _device_arrays(self, xp: Any) -> tuple:
-        """Aᵀ and Ψ 1 per basis, ``seen`` and what the tents' light correlates with in the first
-        basis, (A Wᵀ)ᵀ Aᵀ (m, n) float32, on the array module (made once per process)."""
+        """Aᵀ and Ψ 1 per basis, ``seen``, what each atom's measurements share with each tent's
+        per basis, Aᵀ (A Wᵀ) (n, m) float64, and the first basis's (A Wᵀ)ᵀ Aᵀ (m, n) float32 for
+        the second pursuit's screening, on the array module (made once per process)."""
         atoms = [atoms.on(xp) for atoms in self.atoms]
         totals = [xp.asarray(totals) for totals in self.totals]
         if self.seen is None:
-            return atoms, totals, None, None
+            return atoms, totals, None, None, None
         seen = xp.asarray(self.seen)
-        tents_screened = atoms[0].correlate(seen[1:].T.astype(xp.float32))
-        return atoms, totals, seen, tents_screened
+        atoms_seen = [xp.ascontiguousarray(one.correlate_exactly(seen[1:].T).T) for one in atoms]
+        tents_screened = xp.ascontiguousarray(atoms_seen[0].T.astype(xp.float32))
+        return atoms, totals, seen, atoms_seen, tents_screened
+
+    def _held_rows(self, y: Any) -> int:
+        return held_back_rows(y.shape[1], self.held_back)
+
+    def _spread(self, y: Any, flood: Any, xp: Any) -> Any:
+        """Rows whose light is spread over far more cells than a sparse support holds: their
+        sparse pursuit is skipped, and the global part's pursuit (on the measurements less
+        the tents' light) finds their direct cells.
+
+        (1ᵀt)² / ‖t‖² is how many cells a row t ≥ 0 spreads over (its participation ratio):
+        1 for one cell, n for even light. The flood-lit value is 1ᵀt, and ±1 rows see ‖t‖²
+        as ‖y‖² / k, plus the noise's σ², which only makes a row look less spread.
+        """
+        energy = xp.sum(y.astype(xp.float64) ** 2, axis=1) / y.shape[1]
+        cells = flood.astype(xp.float64) ** 2 / xp.maximum(energy, 1e-300)
+        return cells > SPREAD * self.rule.sparsity
 
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_on_device": None}  # a GPU copy stays where it was made
@@ -77,7 +104,7 @@ class BlockProblem:
         xp = array_module(self.array_device)
         if self._on_device is None:
             self._on_device = self._device_arrays(xp)
-        atoms, totals, seen, tents_screened = self._on_device
+        atoms, totals, seen, atoms_seen, tents_screened = self._on_device
 
         def pursue(y: Any, tol: Any, flood: Any, screened: Any = None) -> tuple[Any, Any]:
             return solve_in_bases(
@@ -101,7 +128,14 @@ class BlockProblem:
             weights = xp.zeros((len(y), 0), dtype=xp.float32)
         else:
             screened = atoms[0].correlate(y)  # kept: the second pursuit's is derived from it
-            solution, basis = pursue(y, tol, flood, screened)
+            solution = unpursued(y, self._held_rows(y), xp)
+            basis = xp.zeros(len(y), dtype=xp.uint8)
+            sparse = xp.flatnonzero(~self._spread(y, flood, xp))
+            if len(sparse):
+                found, basis[sparse] = pursue(
+                    y[sparse], tol[sparse], flood[sparse], screened[sparse]
+                )
+                solution = replace_rows(solution, found, sparse, xp)
             solution, basis, weights = fit_global(
                 solution,
                 basis,
@@ -113,8 +147,9 @@ class BlockProblem:
                 atoms,
                 totals,
                 seen,
+                atoms_seen,
                 (screened, tents_screened),
-                held_back_rows(y.shape[1], self.held_back),
+                self._held_rows(y),
                 xp,
             )
         fields = ("cells", "values", "size", "iterations", "stopped", "error")

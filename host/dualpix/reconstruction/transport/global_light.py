@@ -145,6 +145,7 @@ def fit_global(
     atoms: list[Any],
     totals: list[Any],
     seen: Any,
+    atoms_seen: list[Any],
     screening: tuple[Any, Any],
     held_rows: int,
     xp: Any = np,
@@ -156,10 +157,11 @@ def fit_global(
     measurements, ``tol`` their relative tolerances, ``flood`` (B,) the flood-lit values and
     ``noise`` (B,) σ per row; ``pursue(y, tol, flood)`` runs the sparse pursuit again on
     other measurements (``pursue(y, tol, flood, y Aᵀ)`` where that is known); ``seen`` is
-    :attr:`GlobalModel.seen` on the device; ``screening`` is y Aᵀ (B, n) in the first basis and
-    (A Wᵀ)ᵀ Aᵀ (m, n): the second pursuit's y Aᵀ less its tents' light's is then a product
-    with m rows, not a second one with k; ``held_rows`` is how many of the k rows the pursuit
-    held back (the last ones; 0: none).
+    :attr:`GlobalModel.seen` on the device and ``atoms_seen`` per basis Aᵀ (A Wᵀ) (n, m)
+    float64, what each atom's measurements share with each tent's; ``screening`` is y Aᵀ
+    (B, n) in the first basis and (A Wᵀ)ᵀ Aᵀ (m, n): the second pursuit's y Aᵀ less its tents'
+    light's is then a product with m rows, not a second one with k; ``held_rows`` is how many
+    of the k rows the pursuit held back (the last ones; 0: none).
     """
     k = y.shape[1]
     weight = float(np.sqrt(k))
@@ -187,7 +189,7 @@ def fit_global(
         support_basis[again] = second_basis
     augmented = xp.concatenate([(weight * flood[todo])[:, None], y[todo]], axis=1)
     values, tent_weights, joint_rss = _joint_fit(
-        support, support_basis, augmented, atoms, totals, seen, weight, xp
+        support, support_basis, augmented, atoms, totals, seen, atoms_seen, weight, xp
     )
     first_rss = xp.sum(rows**2, axis=1)
     extra = support.size - first.size[todo] + seen.shape[1]
@@ -266,6 +268,7 @@ def _joint_fit(
     atoms: list[Any],
     totals: list[Any],
     seen: Any,
+    atoms_seen: list[Any],
     weight: float,
     xp: Any,
 ) -> tuple[Any, Any, Any]:
@@ -274,7 +277,11 @@ def _joint_fit(
 
     ``augmented`` (B, k + 1) is the flood row (√k f) and the measurements. The normal equations
     are solved in float64, BATCH pixels at a time (their columns are B x s x (k + 1) floats),
-    pixels taken in order of support size so that a batch's supports are padded little.
+    pixels taken in order of support size so that a batch's supports are padded little. The
+    support's products with the tents are looked up in ``atoms_seen``, not made again, and the
+    tents' block S = seenᵀ seen, the same for every pixel, is eliminated once (its Cholesky
+    factor L): each pixel solves only its support's Schur complement G − C S⁻¹ Cᵀ, s x s
+    instead of (s + m) x (s + m).
     """
     count = len(solution.size)
     m = seen.shape[1]
@@ -282,6 +289,9 @@ def _joint_fit(
     tent_weights = xp.zeros((count, m))
     rss = xp.zeros(count)
     shared = seen.T @ seen
+    tents = xp.arange(m)
+    shared[tents, tents] += RIDGE * xp.mean(shared[tents, tents])
+    inverse_factor = xp.linalg.inv(xp.linalg.cholesky(shared))  # L⁻¹: S⁻¹ = L⁻ᵀ L⁻¹
     order = xp.argsort(solution.size, kind="stable")
     for start in range(0, count, BATCH):
         part = order[start : start + BATCH]
@@ -290,6 +300,7 @@ def _joint_fit(
         cells = solution.cells[part, :width]
         present = xp.arange(width)[None, :] < size[:, None]
         columns = xp.zeros((len(cells), width, augmented.shape[1]))
+        cross = xp.zeros((len(cells), width, m))
         for index in range(len(atoms)):
             rows = xp.flatnonzero(basis[part] == index)
             if len(rows) == 0:
@@ -297,25 +308,30 @@ def _joint_fit(
             chosen = cells[rows]
             columns[rows, :, 1:] = atoms[index].take(chosen)
             columns[rows, :, 0] = weight * totals[index][chosen]
+            cross[rows] = atoms_seen[index][chosen]
         columns *= present[:, :, None]
+        cross += columns[:, :, :1] * seen[0]  # the flood row's share
+        cross *= present[:, :, None]
         target = augmented[part].astype(xp.float64)
-        gram = xp.zeros((len(cells), width + m, width + m))
-        gram[:, :width, :width] = columns @ columns.transpose(0, 2, 1)
-        cross = columns @ seen
-        gram[:, :width, width:] = cross
-        gram[:, width:, :width] = cross.transpose(0, 2, 1)
-        gram[:, width:, width:] = shared
+        gram = columns @ columns.transpose(0, 2, 1)
         pixel, slot = xp.nonzero(~present)
         gram[pixel, slot, slot] = 1.0  # a padded slot: its value solves to 0
-        diagonal = xp.arange(width + m)
+        diagonal = xp.arange(width)
         scale = xp.maximum(xp.mean(gram[:, diagonal, diagonal], axis=1), 1e-300)
         gram[:, diagonal, diagonal] += RIDGE * scale[:, None]
-        right = xp.concatenate([xp.einsum("bsk,bk->bs", columns, target), target @ seen], axis=1)
-        solved = xp.linalg.solve(gram, right[:, :, None])[:, :, 0]
-        values[part, :width] = solved[:, :width]
-        tent_weights[part] = solved[:, width:]
-        residual = target - xp.einsum("bsk,bs->bk", columns, solved[:, :width])
-        residual -= solved[:, width:] @ seen.T
+        whitened = cross @ inverse_factor.T  # C L⁻ᵀ
+        whitened_right = (target @ seen) @ inverse_factor.T  # L⁻¹ times the tents' right side
+        reduced = gram - whitened @ whitened.transpose(0, 2, 1)
+        right = xp.einsum("bsk,bk->bs", columns, target)
+        right -= xp.einsum("bsm,bm->bs", whitened, whitened_right)
+        support_values = xp.linalg.solve(reduced, right[:, :, None])[:, :, 0]
+        tents_values = (
+            whitened_right - xp.einsum("bs,bsm->bm", support_values, whitened)
+        ) @ inverse_factor
+        values[part, :width] = support_values
+        tent_weights[part] = tents_values
+        residual = target - xp.einsum("bsk,bs->bk", columns, support_values)
+        residual -= tents_values @ seen.T
         rss[part] = xp.sum(residual**2, axis=1)
     return values, tent_weights, rss
 
