@@ -13,7 +13,9 @@ families (never a dense k x n matrix). Solvers:
 - ``amp``: denoising AMP with a collaborative (block-matching) filter (``solvers.amp``):
   the best on natural images, textured ones above all, but much slower than TV. Its noise
   model needs random-like rows (Bernoulli, scrambled Hadamard): on ordered Hadamard rows it
-  diverges (measured), so it is refused there.
+  diverges (measured), so it is refused there. On scrambled rows of the grid's own Hadamard
+  matrix (orthogonal rows) it runs as D-VAMP (``solvers.vamp``), whose noise model is made for
+  them: up to 1.7 dB above AMP on the same rows (measured).
 - ``linear``: Hadamard families only, the least-squares image (Sᵀy + Σx) / n
   (``solvers.linear``): exact with every row, the low-passed image from the lowest rows, in
   one transform; a quick look, several dB below TV.
@@ -60,6 +62,7 @@ from dualpix.reconstruction.solvers.fista import fista
 from dualpix.reconstruction.solvers.linear import orthogonal_inverse
 from dualpix.reconstruction.solvers.steps import bernoulli_norm_bound, orthogonal_rows_norm
 from dualpix.reconstruction.solvers.tv import total_variation
+from dualpix.reconstruction.solvers.vamp import denoising_vamp
 
 SOLVERS = ("tv", "amp", "fista", "romp", "omp", "linear")
 WAVELET_SOLVERS = ("fista", "romp", "omp")
@@ -260,25 +263,37 @@ def _solve_tv(
 def _solve_amp(
     channels: Channels, shape: tuple[int, int], settings: SinglePixelSettings, products: Products
 ):
-    """Each channel in turn. BLAS on one thread (as for every solver): AMP amplifies the last
-    bits that a threaded sum order changes (measured: docs/performance.md, 'Design
-    measurements'); the idle cores run the two denoiser calls of an iteration."""
+    """Each channel in turn, by D-VAMP on orthogonal scrambled rows, else by D-AMP. BLAS on
+    one thread (as for every solver): AMP amplifies the last bits that a threaded sum order
+    changes (measured: docs/performance.md, 'Design measurements'); the idle cores run the two
+    denoiser calls of an iteration."""
     if channels.family in ORDERED:
         raise DualpixError(
             f"--solver amp needs random-like rows (bernoulli, hadamard-scrambled), not "
             f"{channels.family!r}: its noise model fails on ordered rows; use --solver tv"
         )
-    found = [
-        denoising_amp(
-            channels.patterns,
-            channels.differential[:, c],
-            shape,
-            float(channels.total[c]),
-            settings.max_iterations or AMP_MAX_ITERATIONS,
-            threads=products.threads,
-        )
-        for c in range(channels.differential.shape[1])
-    ]
+    iterations = settings.max_iterations or AMP_MAX_ITERATIONS
+    found = []
+    for c in range(channels.differential.shape[1]):
+        y, total = channels.differential[:, c], float(channels.total[c])
+        if channels.family == "hadamard-scrambled" and channels.orthogonal:
+            found.append(
+                denoising_vamp(
+                    channels.patterns,
+                    y,
+                    shape,
+                    total,
+                    float(channels.noise[c]),
+                    iterations,
+                    threads=products.threads,
+                )
+            )
+        else:
+            found.append(
+                denoising_amp(
+                    channels.patterns, y, shape, total, iterations, threads=products.threads
+                )
+            )
     return _Solved(
         np.stack([f.image for f in found], axis=-1),
         [f.iterations for f in found],
