@@ -69,32 +69,68 @@ def denoising_amp(
     rng = np.random.default_rng(seed)
     x = np.zeros(n, np.float32)
     z = data.copy()
-    best = (np.inf, x)
-    stalled = 0
-    stopped = "iterations"
-    iterations = 0
+    floor = NoiseFloor(max_iterations)
     with ThreadPoolExecutor(max(1, min(threads, 2))) as pool:
-        while iterations < max_iterations:
-            iterations += 1
+        while floor.another():
             pseudo = x + scale * patterns.adjoint(z)
             sigma = float(np.linalg.norm(z) * scale)
             image = (pseudo + mean).reshape(image_shape)
             step = PROBE_STEP * float(np.abs(pseudo).max()) or 1.0
             probe = rng.standard_normal(n).astype(np.float32)
-            calls = [
-                pool.submit(denoise, image, sigma),
-                pool.submit(denoise, image + step * probe.reshape(image_shape), sigma),
-            ]
-            denoised, moved = (call.result().ravel() for call in calls)
-            stalled = 0 if sigma < best[0] * (1.0 - IMPROVEMENT) else stalled + 1
-            if sigma < best[0]:
-                best = (sigma, denoised)
-            if stalled >= PATIENCE:
-                stopped = "converged"
+            denoised, moved = probed(pool, denoise, image, sigma, probe, step)
+            if floor.reached(sigma, denoised):
                 break
             divergence = float(probe @ (moved - denoised)) / step
             x = denoised - mean
             z = data - scale * patterns.forward(x) + z * np.float32(divergence / k)
-    sigma, denoised = best
-    image = np.maximum(denoised, 0.0).reshape(image_shape).astype(np.float32)
-    return AMPResult(image, iterations, sigma, stopped)
+    return floor.result(image_shape)
+
+
+class NoiseFloor:
+    """The iterations of a denoiser-based solver: the estimate whose denoiser input was least
+    noisy so far, and whether that noise level has stopped falling (by IMPROVEMENT in PATIENCE
+    iterations: the floor or a fixed point)."""
+
+    def __init__(self, max_iterations: int) -> None:
+        self.max_iterations = max_iterations
+        self.iterations = 0
+        self.sigma = np.inf
+        self.estimate: np.ndarray | None = None
+        self.stalled = 0
+        self.stopped = "iterations"
+
+    def another(self) -> bool:
+        """Whether one more iteration may run (counted)."""
+        self.iterations += 1
+        return self.iterations <= self.max_iterations
+
+    def reached(self, sigma: float, estimate: np.ndarray) -> bool:
+        """Keep ``estimate`` if its input's noise ``sigma`` is the least yet; True to stop."""
+        self.stalled = 0 if sigma < self.sigma * (1.0 - IMPROVEMENT) else self.stalled + 1
+        if sigma < self.sigma:
+            self.sigma, self.estimate = sigma, estimate
+        if self.stalled >= PATIENCE:
+            self.stopped = "converged"
+        return self.stopped == "converged"
+
+    def result(self, image_shape: tuple[int, int]) -> AMPResult:
+        image = np.maximum(self.estimate, 0.0).reshape(image_shape).astype(np.float32)
+        return AMPResult(image, min(self.iterations, self.max_iterations), self.sigma, self.stopped)
+
+
+def probed(
+    pool: ThreadPoolExecutor,
+    denoise: Denoiser,
+    image: np.ndarray,
+    sigma: float,
+    probe: np.ndarray,
+    step: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The denoised image and the denoised image moved by ``step`` along ``probe``, flat, the
+    two calls at once on ``pool`` (their difference estimates the divergence)."""
+    calls = [
+        pool.submit(denoise, image, sigma),
+        pool.submit(denoise, image + step * probe.reshape(image.shape), sigma),
+    ]
+    denoised, moved = (call.result().ravel() for call in calls)
+    return denoised, moved

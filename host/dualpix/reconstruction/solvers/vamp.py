@@ -23,11 +23,11 @@ import numpy as np
 
 from dualpix.reconstruction.operators import LinearOperator
 from dualpix.reconstruction.solvers.amp import (
-    IMPROVEMENT,
     MAX_ITERATIONS,
-    PATIENCE,
     AMPResult,
     Denoiser,
+    NoiseFloor,
+    probed,
 )
 from dualpix.reconstruction.solvers.collaborative import collaborative_filter
 
@@ -66,35 +66,22 @@ def denoising_vamp(
     noise_variance = float(noise) ** 2 / n  # of A x's entries
     rng = np.random.default_rng(seed)
     extrinsic = np.zeros(n)  # the denoiser's extrinsic image less the mean
-    best = (np.inf, extrinsic)
-    stalled = 0
-    stopped = "iterations"
-    iterations = 0
+    floor = NoiseFloor(max_iterations)
     with ThreadPoolExecutor(max(1, min(threads, 2))) as pool:
-        while iterations < max_iterations:
-            iterations += 1
+        while floor.another():
             residual = data - scale * patterns.forward(extrinsic)
             misfit = float(residual @ residual) / k
             sigma = float(np.sqrt(((1.0 - delta) * misfit + delta * noise_variance) / delta))
             pseudo = extrinsic + scale * patterns.adjoint(residual) / delta
             image = (pseudo + mean).reshape(image_shape).astype(np.float32)
-            step = PROBE_STEP * sigma or 1.0
+            step = np.float32(PROBE_STEP * sigma or 1.0)
             probe = rng.standard_normal(n).astype(np.float32)
-            calls = [
-                pool.submit(denoise, image, sigma),
-                pool.submit(denoise, image + np.float32(step) * probe.reshape(image_shape), sigma),
-            ]
-            denoised, moved = (call.result().ravel().astype(np.float64) for call in calls)
-            stalled = 0 if sigma < best[0] * (1.0 - IMPROVEMENT) else stalled + 1
-            if sigma < best[0]:
-                best = (sigma, denoised)
-            if stalled >= PATIENCE:
-                stopped = "converged"
+            found = probed(pool, denoise, image, sigma, probe, step)
+            denoised, moved = (part.astype(np.float64) for part in found)
+            if floor.reached(sigma, denoised):
                 break
-            divergence = float(probe @ (moved - denoised)) / (step * n)
+            divergence = float(probe @ (moved - denoised)) / (float(step) * n)
             divergence = min(max(divergence, 0.0), LARGEST_DIVERGENCE)
             extrinsic = (denoised - mean - divergence * pseudo) / (1.0 - divergence)
             extrinsic -= extrinsic.mean()  # the mean is known: only its error would grow
-    sigma, denoised = best
-    result = np.maximum(denoised, 0.0).reshape(image_shape).astype(np.float32)
-    return AMPResult(result, iterations, sigma, stopped)
+    return floor.result(image_shape)
