@@ -5,12 +5,12 @@ ascent and aero; with --images all, five more of scikit-image's), scans of every
 (Bernoulli, lowest-sequency Hadamard, scrambled Hadamard, variable-density Hadamard) at 1-25 %,
 noise-free and with Gaussian reading noise at a photodiode SNR of 60 dB (σ = flood reading /
 1000). Every dualpix solver that applies to a family runs through the public API on the same
-files (flood sums and dark readings included); the oracle is the best k/5-term DB8
-approximation of the true image. pylops' FISTA in DB8 (with the same mean row, 300 iterations)
-runs on the noise-free camera image's Bernoulli scans, its SplitBregman TV on that image at
-10 % (both take tens of seconds a case); OMP runs there at every ratio, elsewhere up to 25 %.
-Prints a table, writes a PNG plot, then the best family against the best Bernoulli result,
-then one JSON line with every figure.
+files (flood sums and dark readings included; `amp` runs as D-VAMP on scrambled rows of a
+power-of-two grid); the oracle is the best k/5-term DB8 approximation of the true image.
+pylops' FISTA in DB8 (with the same mean row, 300 iterations) runs on the noise-free camera
+image's Bernoulli scans, its SplitBregman TV on that image at 10 % (both take tens of seconds a
+case); OMP runs there at every ratio, elsewhere up to 25 %. Prints a table, writes a PNG plot,
+then the best family against the best Bernoulli result, then one JSON line with every figure.
 
     pip install -e '.[bench]' && python benchmarks/quality.py [--images camera --ratios 0.1,0.4]
 """

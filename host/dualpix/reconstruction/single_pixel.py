@@ -15,7 +15,8 @@ families (never a dense k x n matrix). Solvers:
   model needs random-like rows (Bernoulli, scrambled Hadamard): on ordered Hadamard rows it
   diverges (measured), so it is refused there. On scrambled rows of the grid's own Hadamard
   matrix (orthogonal rows) it runs as D-VAMP (``solvers.vamp``), whose noise model is made for
-  them: up to 1.7 dB above AMP on the same rows (measured).
+  them: 2-3 dB above AMP on the same rows at 25 %, within half a dB of it at 2-10 %
+  (measured).
 - ``linear``: Hadamard families only, the least-squares image (Sᵀy + Σx) / n
   (``solvers.linear``): exact with every row, the low-passed image from the lowest rows, in
   one transform; a quick look, several dB below TV.

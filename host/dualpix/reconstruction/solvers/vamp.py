@@ -2,19 +2,19 @@
 
 AMP's Onsager term is derived for i.i.d. rows. Rows of a Hadamard matrix under a random
 permutation of cells are orthogonal instead (S Sᵀ = n I), and there AMP's pseudo-image is not
-the image plus white noise of the level it assumes (measured: 1-2 dB below AMP on Bernoulli
-rows at 25 %). VAMP (Rangan, Schniter and Fletcher 2019; with a denoiser, Schniter, Rangan and
-Fletcher 2016, and OAMP, Ma and Ping 2017) alternates two estimators that each pass on only
-their *extrinsic* part, which for right-rotationally invariant rows is the image plus white
-noise of a level that can be tracked. With orthonormal rows A = S/√n the linear (LMMSE) half
-is closed form: whatever the noise, its extrinsic image is r + Aᵀ(y − A r)/δ (δ = k/n), its
-error variance ((1 − δ) q + δ σ_w²)/δ where q = ||y − A r||²/k; the denoiser half subtracts
-its own divergence α (one random probe) and rescales by 1/(1 − α).
+the image plus white noise of the level it assumes (measured: 2-3 dB below AMP on Bernoulli
+rows at 25 %; D-VAMP on them is level with it). VAMP (Rangan, Schniter and Fletcher 2019;
+with a denoiser, Schniter, Rangan and Fletcher 2016; OAMP, Ma and Ping 2017) alternates two
+estimators that each pass on only their *extrinsic* part, which for right-rotationally
+invariant rows is the image plus white noise of a level that can be tracked. With orthonormal
+rows A = S/√n the linear (LMMSE) half is closed form: whatever the noise, its extrinsic image
+is r + Aᵀ(y − A r)/δ (δ = k/n), its error variance ((1 − δ) q + δ σ_w²)/δ where
+q = ||y − A r||²/k; the denoiser half subtracts its own divergence α (one random probe) and
+rescales by 1/(1 − α).
 
 The image's mean is fixed by the measured sum, outside the iteration: the denoiser keeps the
-mean exactly (divergence 1 along it, not α), so treating the all-ones row as one more
-orthogonal row makes the mean's error grow by 1 − 1/δ each pass (the divergence measured
-before this was known).
+mean exactly (divergence 1 along it, not α), so with the all-ones row as one more orthogonal
+row the mean's error would grow by 1 − 1/δ each pass (measured: diverged within three).
 """
 
 from concurrent.futures import ThreadPoolExecutor
