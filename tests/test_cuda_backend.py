@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 
 from dualpix.errors import DualpixError
-from dualpix.patterns import bernoulli_signs
+from dualpix.patterns import PatternSet, bernoulli_signs
 from dualpix.reconstruction.backend import array_module
-from dualpix.reconstruction.operators import make_basis
+from dualpix.reconstruction.operators import HadamardOperator, make_basis
 from dualpix.reconstruction.solvers.batched import Rule
 from dualpix.reconstruction.transport import blocks
-from dualpix.reconstruction.transport.atoms import DenseAtoms
+from dualpix.reconstruction.transport.atoms import DenseAtoms, HadamardAtoms
 from dualpix.reconstruction.transport.block_solver import solve_block, solve_in_bases
 from dualpix.reconstruction.transport.blocks import BlockProblem
 from dualpix.reconstruction.transport.global_light import global_model
@@ -20,8 +20,8 @@ CUPY_HAS = {
     "abs", "all", "any", "arange", "argmax", "argpartition", "argsort", "asarray",
     "ascontiguousarray", "broadcast_to", "concatenate", "cumsum", "diagonal", "einsum", "empty",
     "eye", "flatnonzero", "float32", "float64", "full", "inf", "int8", "int64", "matmul", "max",
-    "maximum", "mean", "minimum", "nonzero", "ones", "pad", "searchsorted", "sqrt", "sum", "take",
-    "take_along_axis", "uint8", "where", "zeros", "zeros_like",
+    "maximum", "mean", "minimum", "nonzero", "ones", "pad", "searchsorted", "sqrt", "subtract",
+    "sum", "take", "take_along_axis", "uint8", "where", "zeros", "zeros_like",
 }  # fmt: skip
 """what the solver may call on its array module: each is in CuPy's documented API"""
 
@@ -108,6 +108,35 @@ def test_the_global_part_needs_only_what_cupy_has(monkeypatch):
     seen = global_model(signs, GRID, None).seen
     rule = Rule("romp", 150, 15, 3)  # short: pixels that end at it are pursued again
     arguments = (np.full(len(y), 1e-6), flood, np.full(len(y), 1e-4))
+    expected = BlockProblem((atoms,), (totals,), GRID, rule, 300, 0.1, seen=seen).solve(
+        y, *arguments
+    )
+    monkeypatch.setattr(blocks, "array_module", lambda device: CupyLike())
+    restricted = BlockProblem((atoms,), (totals,), GRID, rule, 300, 0.1, seen=seen).solve(
+        y, *arguments
+    )
+    assert np.any(expected.weights)
+    for name, value in expected._asdict().items():
+        np.testing.assert_array_equal(getattr(restricted, name), value)
+
+
+def test_hadamard_atoms_need_only_what_cupy_has(monkeypatch):
+    """Aᵀ of scrambled Hadamard rows through the transform, on the restricted module: the block
+    path (screening, pools, pursuits, the global part's tables) gives numpy's bits."""
+    patterns = PatternSet("hadamard-scrambled", GRID, 300, seed=4)
+    signs = patterns.signs().astype(np.float32)
+    rng = np.random.default_rng(4)
+    truth = np.zeros((40, signs.shape[1]))
+    for row in truth:
+        row[rng.choice(truth.shape[1], rng.integers(1, 25), replace=False)] = rng.uniform(0.1, 1)
+    truth += 0.2 * truth.sum(axis=1, keepdims=True) / truth.shape[1]  # light from everywhere
+    y = (truth @ signs.T.astype(np.float64)).astype(np.float32)
+    operator = HadamardOperator.of(patterns)
+    atoms = HadamardAtoms(operator)
+    totals = np.ones(signs.shape[1], np.float32)
+    seen = global_model(operator, GRID, None).seen
+    rule = Rule("romp", 150, 15, 3)
+    arguments = (np.full(len(y), 1e-6), truth.sum(axis=1), np.full(len(y), 1e-4))
     expected = BlockProblem((atoms,), (totals,), GRID, rule, 300, 0.1, seen=seen).solve(
         y, *arguments
     )

@@ -7,6 +7,7 @@ read row-major as an image is the outer product of row r // w of H_h and row r %
 """
 
 from functools import cache
+from typing import Any
 
 import numpy as np
 
@@ -55,14 +56,15 @@ def fwht_columns(work: np.ndarray) -> None:
     if work.size == 0 or work.shape[0] == 1:
         return
     if work.size < PRODUCT_ELEMENTS:
-        _addition_stages(work)
+        addition_stages(work)
         return
     with _blas_threads().limit(limits=1, user_api="blas"):
         _product_stages(work)
 
 
-def _addition_stages(work: np.ndarray) -> None:
-    """Radix-2 butterflies: per stage, a few large contiguous numpy operations."""
+def addition_stages(work: Any, xp: Any = np) -> None:
+    """Radix-2 butterflies in place on ``work`` (N, M): per stage, a few large contiguous
+    operations, on any array module ``xp`` (numpy, or CuPy for arrays on a GPU)."""
     length = work.shape[0]
     half = 1
     while half < length:
@@ -70,7 +72,7 @@ def _addition_stages(work: np.ndarray) -> None:
         upper, lower = view[:, 0], view[:, 1]
         kept = upper.copy()
         upper += lower
-        np.subtract(kept, lower, out=lower)
+        xp.subtract(kept, lower, out=lower)
         half *= 2
 
 

@@ -9,11 +9,12 @@ tables (the Kronecker split of H_N, below). Both give ±1 atoms exactly; their s
 products differ in rounding only.
 """
 
+import copy
 from typing import Any
 
 import numpy as np
 
-from dualpix.patterns.walsh import fwht_columns, hadamard_entries
+from dualpix.patterns.walsh import addition_stages, fwht_columns, hadamard_entries
 from dualpix.reconstruction.operators import HadamardOperator
 
 READ_BACK = 256
@@ -56,7 +57,8 @@ class DenseAtoms:
 
 
 class HadamardAtoms:
-    """Aᵀ of rows of H_N at the cells' columns (``HadamardOperator``), numpy only.
+    """Aᵀ of rows of H_N at the cells' columns (``HadamardOperator``), on the array module
+    ``xp``.
 
     H_N = H_high ⊗ H_low when each index is split into its high and low bits, so the entry at
     row r, column c is H[r_high, c_high] · H[r_low, c_low]: the atom of a cell is the product
@@ -65,40 +67,47 @@ class HadamardAtoms:
     """
 
     def __init__(self, patterns: HadamardOperator):
-        self.patterns = patterns
         self.shape = patterns.shape[::-1]
-        self.xp = np
+        self.length = patterns.length
+        self.rows, self.positions = patterns.rows, patterns.positions
         self.low_bits = (patterns.length.bit_length() - 1) // 2
-        rows = patterns.rows
         low = np.arange(1 << self.low_bits)
         high = np.arange(patterns.length >> self.low_bits)
-        self.low = hadamard_entries(low, rows & (len(low) - 1)).astype(np.float32)
-        self.high = hadamard_entries(high, rows >> self.low_bits).astype(np.float32)
+        self.low = hadamard_entries(low, self.rows & (len(low) - 1)).astype(np.float32)
+        self.high = hadamard_entries(high, self.rows >> self.low_bits).astype(np.float32)
+        self.xp = np
 
     def on(self, xp: Any) -> "HadamardAtoms":
-        if xp is not np:
-            raise ValueError("Hadamard atoms run on numpy; give the GPU DenseAtoms")
-        return self
+        """The same atoms on another array module (their index arrays and tables moved)."""
+        moved = copy.copy(self)
+        for name in ("rows", "positions", "low", "high"):
+            setattr(moved, name, xp.asarray(getattr(self, name)))
+        moved.xp = xp
+        return moved
 
-    def correlate(self, y: Any, dtype: type = np.float32) -> np.ndarray:
+    def correlate(self, y: Any, dtype: Any = np.float32) -> Any:
         """y Aᵀ: each row of y placed at the scan's rows of a length-N signal, transformed (H is
         symmetric), read at the cells' columns."""
-        patterns = self.patterns
-        signal = np.zeros((patterns.length, len(y)), dtype=dtype)
-        signal[patterns.rows] = np.asarray(y, dtype=dtype).T
-        fwht_columns(signal)
-        out = np.empty((len(y), len(patterns.positions)), dtype=dtype)
+        xp = self.xp
+        signal = xp.zeros((self.length, len(y)), dtype=dtype)
+        signal[self.rows] = y.astype(dtype).T
+        if xp is np:
+            fwht_columns(signal)
+        else:  # the butterflies alone: array operations every array module has
+            addition_stages(signal, xp)
+        out = xp.empty((len(y), len(self.positions)), dtype=dtype)
         for first in range(0, out.shape[1], READ_BACK):
-            cells = patterns.positions[first : first + READ_BACK]
+            cells = self.positions[first : first + READ_BACK]
             out[:, first : first + len(cells)] = signal[cells].T
         return out
 
-    def correlate_exactly(self, y: Any) -> np.ndarray:
+    def correlate_exactly(self, y: Any) -> Any:
         """y Aᵀ (B, n) in float64."""
-        return self.correlate(y, np.float64)
+        return self.correlate(y, self.xp.float64)
 
-    def take(self, cells: Any) -> np.ndarray:
-        columns = self.patterns.positions[cells]
-        atoms = np.take(self.high, columns >> self.low_bits, axis=0)
-        atoms *= np.take(self.low, columns & (len(self.low) - 1), axis=0)
+    def take(self, cells: Any) -> Any:
+        xp = self.xp
+        columns = self.positions[cells]
+        atoms = xp.take(self.high, columns >> self.low_bits, axis=0)
+        atoms *= xp.take(self.low, columns & (len(self.low) - 1), axis=0)
         return atoms

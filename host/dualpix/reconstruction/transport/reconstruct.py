@@ -180,7 +180,7 @@ def _reconstruct(
     bases = [make_basis(name, projector_shape) for name in settings.bases]
     n = patterns.shape[1]
     with fixed_products() as products:  # the same Aᵀ bits at any load and core count
-        atoms = tuple(_atoms(patterns, basis, settings.array_device, products) for basis in bases)
+        atoms = tuple(_atoms(patterns, basis, products) for basis in bases)
         totals = tuple(basis.forward(np.ones(n, np.float32)) for basis in bases)
     pool = min(n, settings.pool or 2 * settings.sparsity)
     model = (
@@ -293,14 +293,14 @@ def _solve_channel(
 
 
 def _atoms(
-    patterns: np.ndarray | HadamardOperator, basis: Basis, array_device: str, products: Products
+    patterns: np.ndarray | HadamardOperator, basis: Basis, products: Products
 ) -> DenseAtoms | HadamardAtoms:
-    """Aᵀ: row j is atom j seen through every pattern. Hadamard rows in the spatial basis on the
-    CPU are never formed (``HadamardAtoms``); otherwise a C-ordered n x k float32 array, the
-    patterns analysed in blocks of whole analysis chunks on ``products``' threads (the bits of
-    one call on all of them)."""
+    """Aᵀ: row j is atom j seen through every pattern. Hadamard rows in the spatial basis are
+    never formed (``HadamardAtoms``); otherwise a C-ordered n x k float32 array, the patterns
+    analysed in blocks of whole analysis chunks on ``products``' threads (the bits of one call
+    on all of them)."""
     if isinstance(patterns, HadamardOperator):
-        if basis.name == "identity" and array_device == "cpu":
+        if basis.name == "identity":
             return HadamardAtoms(patterns)
         patterns = patterns.matrix
     patterns = np.asarray(patterns, dtype=np.float32)
