@@ -8,7 +8,7 @@ import pytest
 from dualpix.patterns import PatternSet
 from dualpix.reconstruction.operators import HadamardOperator
 from dualpix.reconstruction.transport.atoms import DenseAtoms, HadamardAtoms
-from dualpix.reconstruction.transport.reconstruct import reconstruct_transport
+from dualpix.reconstruction.transport.reconstruct import TransportSettings, reconstruct_transport
 
 SETS = [
     PatternSet("hadamard", (16, 16), 90, seed=1),
@@ -35,12 +35,12 @@ def test_hadamard_atoms_are_the_dense_atoms(patterns):
     np.testing.assert_allclose(screened, want, atol=1e-5 * np.abs(want).max())
 
 
-def test_a_transport_through_the_transform_is_the_dense_ones():
+@pytest.fixture(scope="module")
+def spread_scan():
     """Sparse direct light plus smooth light from everywhere (the global part is fitted), on a
-    scrambled grid whose side is not a power of two."""
+    scrambled grid whose side is not a power of two: the operator, truth, y, noise, flood."""
     grid = (24, 24)
     patterns = PatternSet("hadamard-scrambled", grid, 400, seed=7)
-    operator = HadamardOperator.of(patterns)
     rng = np.random.default_rng(5)
     truth = np.zeros((30, patterns.cells))
     for row in truth:
@@ -48,13 +48,17 @@ def test_a_transport_through_the_transform_is_the_dense_ones():
     yy, xx = np.mgrid[: grid[0], : grid[1]] / grid[0]
     smooth = np.exp(-((xx - 0.4) ** 2 + (yy - 0.5) ** 2) / 0.3).ravel()
     truth[::2] += 0.3 * truth[::2].sum(axis=1, keepdims=True) * smooth / smooth.sum()
-    signs = patterns.signs().astype(np.float64)
-    y = (signs @ truth.T).astype(np.float32)
-    noise, flood = np.zeros(len(truth)), truth.sum(axis=1)
+    y = (patterns.signs().astype(np.float64) @ truth.T).astype(np.float32)
+    return HadamardOperator.of(patterns), truth, y, np.zeros(len(truth)), truth.sum(axis=1)
+
+
+def test_a_transport_through_the_transform_is_the_dense_ones(spread_scan):
+    operator, truth, y, noise, flood = spread_scan
+    grid = (24, 24)
     fast = reconstruct_transport(operator, y, noise, grid, flood=flood)
     dense = reconstruct_transport(operator.matrix, y, noise, grid, flood=flood)
     assert fast.global_weights is not None and np.any(fast.global_weights)
-    lights = rng.integers(0, 2, (20, patterns.cells)).astype(np.float64)
+    lights = np.random.default_rng(6).integers(0, 2, (20, truth.shape[1])).astype(np.float64)
     want = lights @ truth.T
 
     def error(result) -> float:
@@ -63,3 +67,18 @@ def test_a_transport_through_the_transform_is_the_dense_ones():
 
     assert error(fast) < 1e-3 and error(dense) < 1e-3
     assert error(fast) == pytest.approx(error(dense), abs=1e-4)
+
+
+def test_hadamard_atoms_travel_to_dask_workers_and_give_the_same_bits(spread_scan):
+    pytest.importorskip("dask.distributed")
+    operator, _, y, noise, flood = spread_scan
+    here = reconstruct_transport(
+        operator, y, noise, (24, 24), TransportSettings(block=8), flood=flood
+    )
+    settings = TransportSettings(block=8, workers=2)
+    there = reconstruct_transport(operator, y, noise, (24, 24), settings, flood=flood)
+    for name in ("data", "indices", "indptr"):
+        np.testing.assert_array_equal(
+            getattr(here.coefficients, name), getattr(there.coefficients, name)
+        )
+    np.testing.assert_array_equal(here.global_weights, there.global_weights)
