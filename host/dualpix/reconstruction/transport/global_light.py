@@ -57,6 +57,8 @@ RIDGE = 1e-10
 """added to the normal equations' diagonal, relative to its mean: keeps them solvable"""
 SIGMA_FLOOR = 1e-6
 """noise levels below this share of the largest are taken as this (whitening divides by σ)"""
+SEEN_ROWS = 64
+"""patterns widened to float64 at a time to see the tents (not a float64 copy of all k x n)"""
 UNEXPLAINED = 0.2
 """a sparse result whose held-back error exceeds this share of its held-back rows' norm is
 pursued again (:func:`_trusted`; measured: docs/performance.md, 'Global light')"""
@@ -130,7 +132,9 @@ def global_model(
         seen[1:] = patterns.forward(functions.T.astype(np.float64))
     else:  # a sparse product (4 tents per cell at most): one thread, the same bits anywhere
         sparse = scipy.sparse.csr_matrix(functions.astype(np.float64))
-        seen[1:] = (sparse @ np.asarray(patterns, dtype=np.float64).T).T
+        for first in range(0, k, SEEN_ROWS):  # each row's sums alone: the same bits
+            rows = np.asarray(patterns[first : first + SEEN_ROWS], dtype=np.float64)
+            seen[1 + first : 1 + first + len(rows)] = (sparse @ rows.T).T
     return GlobalModel(functions, seen)
 
 
