@@ -19,6 +19,7 @@ from dualpix.reconstruction.transport.global_light import (
     global_model,
     node_count,
     shared_weights,
+    shrunk_singular_values,
     tents,
 )
 from dualpix.reconstruction.transport.light_transport import LightTransport, load_transport
@@ -261,3 +262,36 @@ def test_shared_weights_keep_what_many_pixels_see_and_drop_each_pixels_noise(sig
     assert np.linalg.norm(shared - truth) < 0.3 * np.linalg.norm(noisy - truth)
     same = shared_weights(truth.astype(np.float32), np.zeros(500), seen)
     np.testing.assert_array_equal(same, truth.astype(np.float32))
+
+
+def test_shared_weights_shrink_what_noise_adds_closer_than_truncating_at_the_true_rank(signs):
+    """Weights of rank 8, from strong to near the noise's edge, plus the noise of their own
+    estimate: shrinking each kept singular value beats keeping the true rank's components whole
+    (Gavish and Donoho's guarantee; a hard threshold, at best, is that truncation)."""
+    seen = global_model(signs, GRID, None).seen
+    rows, m = 500, seen.shape[1]
+    values, vectors = np.linalg.eigh(seen.T @ seen)
+    root, inverse_root = ((vectors * np.sqrt(values) ** p) @ vectors.T for p in (1, -1))
+    rng = np.random.default_rng(3)
+    left = np.linalg.qr(rng.normal(size=(rows, 8)))[0]
+    right = np.linalg.qr(rng.normal(size=(m, 8)))[0]
+    strengths = (np.sqrt(rows) + np.sqrt(m)) * np.geomspace(4.0, 1.3, 8)
+    sigma = np.full(rows, 0.05)
+    truth = (left * strengths) @ right.T @ inverse_root * sigma[:, None]
+    noisy = truth + rng.normal(size=(rows, m)) @ inverse_root * sigma[:, None]
+    u, s, vt = np.linalg.svd(noisy / sigma[:, None] @ root, full_matrices=False)
+    truncated = (u[:, :8] * s[:8]) @ vt[:8] @ inverse_root * sigma[:, None]
+    shared = shared_weights(noisy.astype(np.float32), sigma, seen)
+    # measured 0.344 against 0.366 of the noise's norm
+    assert np.linalg.norm(shared - truth) < 0.95 * np.linalg.norm(truncated - truth)
+
+
+def test_shrunk_singular_values_follow_the_square_case_and_drop_the_noise_bulk():
+    """For a square n x n matrix the optimal shrinker is sqrt(y² − 4n) (noise 1 per entry), and
+    nothing at or below the bulk edge 2√n survives."""
+    n = 400
+    singular = np.array([100.0, 60.0, 41.0, 40.0, 10.0])
+    expected = np.sqrt(np.maximum(singular**2 - 4 * n, 0.0))
+    np.testing.assert_allclose(shrunk_singular_values(singular, (n, n)), expected, rtol=1e-12)
+    tall = shrunk_singular_values(np.array([1e6, 30.0]), (900, 25))  # edge 30 + 5
+    assert tall[0] == pytest.approx(1e6, rel=1e-8) and tall[1] == 0.0

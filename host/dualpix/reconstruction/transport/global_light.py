@@ -60,8 +60,6 @@ UNEXPLAINED = 0.2
 """a sparse result whose held-back error exceeds this share of its held-back rows' norm is
 pursued again (:func:`_trusted`; measured: docs/performance.md, 'Global light')"""
 _BUDGET, _ITERATIONS = STOP_REASONS.index("budget"), STOP_REASONS.index("iterations")
-SHARED_MARGIN = 1.1
-"""singular values kept must exceed the noise's bound √r + √m by this factor"""
 FIT_SIGMAS = 3.0
 """a sparse result fits when its residual is within this many standard deviations of pure
 noise's (k σ², a χ² of k degrees of freedom) and it misses the flood-lit value by less than
@@ -320,9 +318,11 @@ def shared_weights(weights: np.ndarray, noise: np.ndarray, seen: np.ndarray) -> 
     Global light is mostly low rank across pixels (a wall lights every pixel of the scene, in
     proportions that vary slowly), while each pixel's own estimate carries noise σᵢ² (SᵀS)⁻¹
     (S = ``seen``). Whitened by that, the noise is about i.i.d. N(0, 1), whose singular values
-    stay below √r + √m; components above that bound are light seen by many pixels and kept,
-    the rest dropped (a hard threshold on the singular values). Pixels without a global part,
-    and scans without noise, are left as they are.
+    stay below √r + √m; components above that bound are light seen by many pixels, the rest
+    noise. Each kept singular value is shrunk by the amount noise inflates it
+    (:func:`shrunk_singular_values`): keeping a component whole keeps its share of every pixel's
+    noise, which a half plane or a spot relit from many pixels adds up. Pixels without a global
+    part, and scans without noise, are left as they are.
     """
     rows = np.flatnonzero(np.any(weights != 0, axis=1))
     sigma = np.asarray(noise, dtype=np.float64)[rows]
@@ -335,9 +335,24 @@ def shared_weights(weights: np.ndarray, noise: np.ndarray, seen: np.ndarray) -> 
     inverse_root = (vectors / np.sqrt(values)) @ vectors.T
     whitened = (weights[rows].astype(np.float64) / sigma[:, None]) @ root
     left, singular, right = np.linalg.svd(whitened, full_matrices=False)
-    bound = SHARED_MARGIN * (np.sqrt(len(rows)) + np.sqrt(weights.shape[1]))
-    kept = singular > bound
-    low_rank = (left[:, kept] * singular[kept]) @ right[kept]
+    shrunk = shrunk_singular_values(singular, whitened.shape)
+    low_rank = (left * shrunk) @ right
     out = weights.copy()
     out[rows] = ((low_rank @ inverse_root) * sigma[:, None]).astype(weights.dtype)
     return out
+
+
+def shrunk_singular_values(singular: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """The singular values of a low-rank matrix estimated from those of ``shape``'s matrix plus
+    i.i.d. N(0, 1) noise: Gavish and Donoho's shrinker for least squared error (Frobenius
+    loss; "Optimal Shrinkage of Singular Values", IEEE Trans. Inf. Theory 63(4), 2017,
+    arXiv:1405.7511), sqrt((y² − β − 1)² − 4β) / y for y = s / √(larger side) above the
+    noise's bulk edge 1 + √β (β = smaller side / larger side), 0 below it. A singular value far
+    above the edge is kept nearly whole (noise-free scans are left as they were)."""
+    larger = max(shape)
+    beta = min(shape) / larger
+    scaled = singular / np.sqrt(larger)
+    above = scaled > 1.0 + np.sqrt(beta)
+    squared = np.where(above, scaled**2 - beta - 1.0, 0.0)
+    kept = np.sqrt(np.maximum(squared**2 - 4.0 * beta, 0.0)) / np.where(above, scaled, 1.0)
+    return np.where(above, kept * np.sqrt(larger), 0.0)
