@@ -125,8 +125,8 @@ def test_tents_are_a_partition_of_unity_and_fewer_for_short_scans():
     assert functions.shape == (20, 260) and functions.dtype == np.float32
     np.testing.assert_allclose(functions.sum(axis=0), 1.0, atol=1e-6)
     assert functions.min() >= 0
-    assert node_count(256, 1000) == 9 and node_count(256, 100) == 4 and node_count(3, 1000) == 3
-    assert node_count(64, 3) == 1
+    assert node_count(256, 1000) == 14 and node_count(256, 2000) == 14
+    assert node_count(256, 100) == 4 and node_count(3, 1000) == 3 and node_count(64, 3) == 1
 
 
 @pytest.mark.parametrize(

@@ -269,8 +269,8 @@ def _build_parser() -> argparse.ArgumentParser:
     rec.add_argument(
         "--global-nodes",
         type=int,
-        help="transport: tent nodes per side of the pattern grid (default: up to 9, fewer for "
-        "scans of fewer than 405 patterns)",
+        help="transport: tent nodes per side of the pattern grid (default: up to 14, fewer for "
+        "scans of fewer than 980 patterns)",
     )
     rec.add_argument(
         "--workers", type=int, help="transport: solve on a local dask cluster of N processes"

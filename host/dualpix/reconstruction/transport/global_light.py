@@ -45,9 +45,11 @@ from dualpix.reconstruction.transport.block_solver import (
     select_rows,
 )
 
-MAX_NODES = 9
-"""tent nodes per side of the pattern grid: with the true direct cells, 81 tents relit smooth
-light from everywhere to under 0.01 % (measured: docs/architecture.md, 'The global part')"""
+MAX_NODES = 14
+"""tent nodes per side of the pattern grid at most (196 tents, 1000 patterns or more): the
+joint fit's cost grows with the tents' count squared; 14 x 14 relit the corner's structured
+patterns with half the error of 9 x 9 at 20 % more block time (measured: docs/performance.md,
+'Global light')"""
 PATTERNS_PER_FUNCTION = 5
 """fewer nodes where a scan has fewer than this many patterns per coarse function"""
 FLOOD_FLOOR = 1e-4

@@ -204,7 +204,7 @@ MAX_LEVEL = 30
 MAX_BASES = 256
 """``row_basis`` is stored as uint8"""
 MAX_GLOBAL_FUNCTIONS = 4096
-"""the most functions a global part may have (dualpix writes at most 81)"""
+"""the most functions a global part may have (dualpix writes at most 196 by default)"""
 
 
 class _Refused(Exception):
