@@ -46,9 +46,9 @@ from dualpix.reconstruction.transport.block_solver import (
 )
 
 MAX_NODES = 14
-"""tent nodes per side of the pattern grid at most (196 tents, 1000 patterns or more): the
-joint fit's cost grows with the tents' count squared; 14 x 14 relit the corner's structured
-patterns with half the error of 9 x 9 at 20 % more block time (measured: docs/performance.md,
+"""tent nodes per side of the pattern grid at most (196 tents, from 980 patterns on): the joint
+fit's cost grows with the tents' count; at 1000 patterns 14 x 14 relit the corner's structured
+patterns with half the error of 9 x 9, for 4-11 % more CPU (measured: docs/performance.md,
 'Global light')"""
 PATTERNS_PER_FUNCTION = 5
 """fewer nodes where a scan has fewer than this many patterns per coarse function"""
