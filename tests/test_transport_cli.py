@@ -144,6 +144,11 @@ def test_wrong_sizes_and_files_are_one_line_errors(reconstructed, capsys):
     assert "not a dualpix light transport file" in capsys.readouterr().err
     assert main(["reconstruct", str(scan), "--out", str(folder / "T0.npz"), "--sparsity", "0"]) == 2
     assert "--sparsity must be at least 1" in capsys.readouterr().err
+    # more tents than a transport file may hold: refused before any work, not at load time
+    argv = ["reconstruct", str(scan), "--out", str(folder / "T0.npz"), "--global-nodes", "65"]
+    assert main(argv) == 2
+    error = capsys.readouterr().err.strip()
+    assert "--global-nodes 65 must be from 1 to 64" in error and "\n" not in error
 
 
 def test_colour_scene_gives_one_transport_per_channel(tmp_path):

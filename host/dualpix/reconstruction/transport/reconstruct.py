@@ -11,6 +11,7 @@ patterns, every block is solved on one BLAS thread wherever it runs, and blocks 
 in block order whatever order they finish in (``transport.runners``).
 """
 
+import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, replace
 from typing import NamedTuple
@@ -38,6 +39,7 @@ from dualpix.reconstruction.transport.atoms import DenseAtoms, HadamardAtoms
 from dualpix.reconstruction.transport.block_solver import RESIDUAL_FLOOR
 from dualpix.reconstruction.transport.blocks import BlockProblem, Runner
 from dualpix.reconstruction.transport.global_light import global_model, shared_weights
+from dualpix.reconstruction.transport.light_transport import MAX_GLOBAL_FUNCTIONS
 from dualpix.reconstruction.transport.runners import open_runner
 
 SOLVERS = ("romp", "omp")
@@ -93,8 +95,12 @@ class TransportSettings:
             raise DualpixError(f"--workers {self.workers} must be at least 1")
         if self.workers is not None and self.scheduler is not None:
             raise DualpixError("give --workers (a local cluster) or --scheduler, not both")
-        if self.global_nodes is not None and self.global_nodes < 1:
-            raise DualpixError(f"--global-nodes {self.global_nodes} must be at least 1")
+        most = math.isqrt(MAX_GLOBAL_FUNCTIONS)
+        if self.global_nodes is not None and not 1 <= self.global_nodes <= most:
+            raise DualpixError(
+                f"--global-nodes {self.global_nodes} must be from 1 to {most}: a transport file "
+                f"holds at most {MAX_GLOBAL_FUNCTIONS} tents"
+            )
         for name in ("sparsity", "group_cap", "max_iterations", "block"):
             if getattr(self, name) < 1:
                 raise DualpixError(f"--{name.replace('_', '-')} must be at least 1")
