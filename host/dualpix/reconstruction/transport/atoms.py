@@ -62,8 +62,8 @@ class HadamardAtoms:
 
     H_N = H_high ⊗ H_low when each index is split into its high and low bits, so the entry at
     row r, column c is H[r_high, c_high] · H[r_low, c_low]: the atom of a cell is the product
-    of a row of each of two tables of the scan's k rows, √N x k entries each (2 x 1 MB at the
-    Fig. 2 size, where Aᵀ would be 262 MB).
+    of a row of each of two tables of the scan's k rows, √N x k int8 entries each (2 x 256 kB
+    at the Fig. 2 size, where Aᵀ would be 262 MB).
     """
 
     def __init__(self, patterns: HadamardOperator):
@@ -73,8 +73,8 @@ class HadamardAtoms:
         self.low_bits = (patterns.length.bit_length() - 1) // 2
         low = np.arange(1 << self.low_bits)
         high = np.arange(patterns.length >> self.low_bits)
-        self.low = hadamard_entries(low, self.rows & (len(low) - 1)).astype(np.float32)
-        self.high = hadamard_entries(high, self.rows >> self.low_bits).astype(np.float32)
+        self.low = hadamard_entries(low, self.rows & (len(low) - 1))  # int8 ±1
+        self.high = hadamard_entries(high, self.rows >> self.low_bits)
         self.xp = np
 
     def on(self, xp: Any) -> "HadamardAtoms":
@@ -106,8 +106,10 @@ class HadamardAtoms:
         return self.correlate(y, self.xp.float64)
 
     def take(self, cells: Any) -> Any:
+        """The atoms of ``cells`` (any shape of indices), (*cells.shape, k) float32: the two
+        tables' rows gathered and multiplied as int8 (a quarter of the bytes), widened once."""
         xp = self.xp
         columns = self.positions[cells]
         atoms = xp.take(self.high, columns >> self.low_bits, axis=0)
         atoms *= xp.take(self.low, columns & (len(self.low) - 1), axis=0)
-        return atoms
+        return atoms.astype(xp.float32)
