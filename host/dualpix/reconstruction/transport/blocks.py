@@ -25,7 +25,8 @@ from dualpix.reconstruction.transport.global_light import fit_global
 
 SPREAD = 2.0
 """a row spread over more than this many times the atom budget in cells skips the sparse
-pursuit (``BlockProblem._spread``; measured: docs/performance.md, 'Global light')"""
+pursuit (``BlockProblem._spread``; measured: docs/performance.md, 'Where the time of a block
+goes')"""
 
 
 class BlockOutput(NamedTuple):
