@@ -104,8 +104,13 @@ def test_the_global_part_needs_only_what_cupy_has(monkeypatch):
     y = (up - down).T.astype(np.float32)
     flood = up.mean(axis=0) + down.mean(axis=0)
     atoms = DenseAtoms(np.ascontiguousarray(signs.T))
-    totals = np.ones(GRID[0] * GRID[1], np.float32)
-    seen = global_model(signs, GRID, None).seen
+    _global_block_on_cupy_like(monkeypatch, atoms, global_model(signs, GRID, None).seen, y, flood)
+
+
+def _global_block_on_cupy_like(monkeypatch, atoms, seen, y, flood) -> None:
+    """One block with the global part solved on numpy and on the restricted module: the same
+    bits, and some pixels with tent weights."""
+    totals = np.ones(atoms.shape[0], np.float32)
     rule = Rule("romp", 150, 15, 3)  # short: pixels that end at it are pursued again
     arguments = (np.full(len(y), 1e-6), flood, np.full(len(y), 1e-4))
     expected = BlockProblem((atoms,), (totals,), GRID, rule, 300, 0.1, seen=seen).solve(
@@ -132,21 +137,8 @@ def test_hadamard_atoms_need_only_what_cupy_has(monkeypatch):
     truth += 0.2 * truth.sum(axis=1, keepdims=True) / truth.shape[1]  # light from everywhere
     y = (truth @ signs.T.astype(np.float64)).astype(np.float32)
     operator = HadamardOperator.of(patterns)
-    atoms = HadamardAtoms(operator)
-    totals = np.ones(signs.shape[1], np.float32)
     seen = global_model(operator, GRID, None).seen
-    rule = Rule("romp", 150, 15, 3)
-    arguments = (np.full(len(y), 1e-6), truth.sum(axis=1), np.full(len(y), 1e-4))
-    expected = BlockProblem((atoms,), (totals,), GRID, rule, 300, 0.1, seen=seen).solve(
-        y, *arguments
-    )
-    monkeypatch.setattr(blocks, "array_module", lambda device: CupyLike())
-    restricted = BlockProblem((atoms,), (totals,), GRID, rule, 300, 0.1, seen=seen).solve(
-        y, *arguments
-    )
-    assert np.any(expected.weights)
-    for name, value in expected._asdict().items():
-        np.testing.assert_array_equal(getattr(restricted, name), value)
+    _global_block_on_cupy_like(monkeypatch, HadamardAtoms(operator), seen, y, truth.sum(axis=1))
 
 
 def test_device_cuda_without_cupy_is_one_line():
