@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from dualpix.patterns.walsh import addition_stages, fwht_columns, hadamard_entries
+from dualpix.reconstruction.backend import to_host
 from dualpix.reconstruction.operators import HadamardOperator
 
 READ_BACK = 256
@@ -42,13 +43,13 @@ class DenseAtoms:
         """y Aᵀ (B, n) float32 for rows y (B, k) float32."""
         return self.xp.matmul(y, self.matrix.T)
 
-    def correlate_exactly(self, y: Any) -> Any:
-        """y Aᵀ (B, n) in float64, Aᵀ widened a slice of cells at a time."""
+    def times(self, columns: Any) -> Any:
+        """Aᵀ X (n, m) in float64 for X (k, m) float64, Aᵀ widened a slice of cells at a time."""
         xp = self.xp
-        out = xp.empty((len(y), self.shape[0]), dtype=xp.float64)
+        out = xp.empty((self.shape[0], columns.shape[1]), dtype=xp.float64)
         for first in range(0, self.shape[0], WIDENED_CELLS):
             part = self.matrix[first : first + WIDENED_CELLS].astype(xp.float64)
-            out[:, first : first + len(part)] = xp.matmul(y, part.T)
+            out[first : first + len(part)] = xp.matmul(part, columns)
         return out
 
     def take(self, cells: Any) -> Any:
@@ -67,6 +68,7 @@ class HadamardAtoms:
     """
 
     def __init__(self, patterns: HadamardOperator):
+        self.patterns = patterns
         self.shape = patterns.shape[::-1]
         self.length = patterns.length
         self.rows, self.positions = patterns.rows, patterns.positions
@@ -85,25 +87,25 @@ class HadamardAtoms:
         moved.xp = xp
         return moved
 
-    def correlate(self, y: Any, dtype: Any = np.float32) -> Any:
-        """y Aᵀ: each row of y placed at the scan's rows of a length-N signal, transformed (H is
-        symmetric), read at the cells' columns."""
+    def correlate(self, y: Any) -> Any:
+        """y Aᵀ (B, n) float32: each row of y placed at the scan's rows of a length-N signal,
+        transformed (H is symmetric), read at the cells' columns."""
         xp = self.xp
-        signal = xp.zeros((self.length, len(y)), dtype=dtype)
-        signal[self.rows] = y.astype(dtype).T
+        signal = xp.zeros((self.length, len(y)), dtype=xp.float32)
+        signal[self.rows] = y.astype(xp.float32).T
         if xp is np:
             fwht_columns(signal)
         else:  # the butterflies alone: array operations every array module has
             addition_stages(signal, xp)
-        out = xp.empty((len(y), len(self.positions)), dtype=dtype)
+        out = xp.empty((len(y), len(self.positions)), dtype=xp.float32)
         for first in range(0, out.shape[1], READ_BACK):
             cells = self.positions[first : first + READ_BACK]
             out[:, first : first + len(cells)] = signal[cells].T
         return out
 
-    def correlate_exactly(self, y: Any) -> Any:
-        """y Aᵀ (B, n) in float64."""
-        return self.correlate(y, self.xp.float64)
+    def times(self, columns: Any) -> Any:
+        """Aᵀ X (n, m) in float64 for X (k, m) float64: the operator's adjoint, on the host."""
+        return self.xp.asarray(self.patterns.adjoint(to_host(columns).astype(np.float64)))
 
     def take(self, cells: Any) -> Any:
         """The atoms of ``cells`` (any shape of indices), (*cells.shape, k) float32: the two

@@ -76,12 +76,28 @@ class BlockProblem:
         if self.seen is None:
             return atoms, totals, None, None, None
         seen = xp.asarray(self.seen)
-        atoms_seen = [xp.ascontiguousarray(one.correlate_exactly(seen[1:].T).T) for one in atoms]
+        atoms_seen = [one.times(seen[1:]) for one in atoms]
         tents_screened = xp.ascontiguousarray(atoms_seen[0].T.astype(xp.float32))
         return atoms, totals, seen, atoms_seen, tents_screened
 
     def _held_rows(self, y: Any) -> int:
         return held_back_rows(y.shape[1], self.held_back)
+
+    def _first_pursuit(
+        self, pursue: Callable, y: Any, tol: Any, flood: Any, screened: Any, xp: Any
+    ) -> tuple[Any, Any]:
+        """The sparse pursuit of the block's rows that are not spread (``_spread``); the spread
+        ones as pursuits that found nothing (basis 0)."""
+        spread = self._spread(y, flood, xp)
+        if not bool(spread.any()):  # the usual block: no copies of its rows
+            return pursue(y, tol, flood, screened)
+        solution = unpursued(y, self._held_rows(y), xp)
+        basis = xp.zeros(len(y), dtype=xp.uint8)
+        sparse = xp.flatnonzero(~spread)
+        if len(sparse):
+            found, basis[sparse] = pursue(y[sparse], tol[sparse], flood[sparse], screened[sparse])
+            solution = replace_rows(solution, found, sparse, xp)
+        return solution, basis
 
     def _spread(self, y: Any, flood: Any, xp: Any) -> Any:
         """Rows whose light is spread over far more cells than a sparse support holds: their
@@ -129,14 +145,7 @@ class BlockProblem:
             weights = xp.zeros((len(y), 0), dtype=xp.float32)
         else:
             screened = atoms[0].correlate(y)  # kept: the second pursuit's is derived from it
-            solution = unpursued(y, self._held_rows(y), xp)
-            basis = xp.zeros(len(y), dtype=xp.uint8)
-            sparse = xp.flatnonzero(~self._spread(y, flood, xp))
-            if len(sparse):
-                found, basis[sparse] = pursue(
-                    y[sparse], tol[sparse], flood[sparse], screened[sparse]
-                )
-                solution = replace_rows(solution, found, sparse, xp)
+            solution, basis = self._first_pursuit(pursue, y, tol, flood, screened, xp)
             solution, basis, weights = fit_global(
                 solution,
                 basis,
