@@ -33,7 +33,14 @@ SEED = 5.0
 are support: their neighbourhoods join the first pool"""
 RESCREENS = 3
 """times a pixel that has not reached its noise level may correlate its residual with every
-cell; it does again only while the last time found hidden cells and improved its fit"""
+cell; it does again only while the last time found a cell above AGAIN_SEED and improved its
+fit"""
+AGAIN_SEED = 10.0
+"""a screening whose strongest cell correlates above AGAIN_SEED x ‖r‖ found cells hidden by
+large atoms, and the next may find more. Among n cells the largest cross-talk of what no
+sparse support holds (light spread over many cells, noise) reaches 4-6 ‖r‖: pixels whose
+hidden cells stood no higher gained from a further screening 1 time in 30 (measured:
+docs/performance.md, 'Design measurements')"""
 ROUND_LIMIT = 0.5
 """only a pixel whose pursuit explains more than half of its (held-back) measurements screens
 again: one that does not is far from sparse (lit by interreflection alone), and a better pool
@@ -184,12 +191,13 @@ def solve_block(
         todo, correlations = todo[hidden], correlations[hidden]
         if len(todo) == 0:
             break
+        strong = xp.max(correlations, axis=1) > AGAIN_SEED * row_norms(best.residual[todo], xp)
         cells, core = _support(best, todo, xp)
         cells = xp.concatenate([cells, seeds[hidden]], axis=1)
         core = xp.concatenate([core, found[hidden]], axis=1)
         pools = _pools(correlations, cells, core, layout, pool, xp)
         trial = _pursue(atoms, pools, y[todo], tol[todo], rule, fit, xp)
-        best, todo = _better(best, trial, todo, xp)
+        best, todo = _better(best, trial, todo, strong, xp)
     return best
 
 
@@ -247,12 +255,13 @@ def _concatenate(parts: list[BlockSolution], xp: Any) -> BlockSolution:
 
 
 def _better(
-    best: BlockSolution, trial: BlockSolution, todo: Any, xp: Any
+    best: BlockSolution, trial: BlockSolution, todo: Any, strong: Any, xp: Any
 ) -> tuple[BlockSolution, Any]:
-    """``trial`` for the pixels ``todo`` where it does better than ``best``, and those pixels."""
+    """``trial`` for the pixels ``todo`` where it does better than ``best``, and those of
+    them that are ``strong`` (may screen again)."""
     improved = trial.error < best.error[todo]
-    where = todo[improved]
-    return replace_rows(best, select_rows(trial, xp.flatnonzero(improved)), where, xp), where
+    solution = replace_rows(best, select_rows(trial, xp.flatnonzero(improved)), todo[improved], xp)
+    return solution, todo[improved & strong]
 
 
 def replace_rows(best: BlockSolution, new: BlockSolution, where: Any, xp: Any) -> BlockSolution:
