@@ -289,8 +289,11 @@ def _widen(solution: BlockSolution, width: int, xp: Any) -> BlockSolution:
 
 
 def _padded(mask: Any, xp: Any) -> tuple[Any, Any]:
-    """The true entries of each row of ``mask`` as (B, s) column indices and a presence mask."""
-    rows, cells = xp.nonzero(mask)
+    """The true entries of each row of ``mask`` as (B, s) column indices and a presence mask.
+
+    One flat search, then rows and columns divided out: far cheaper than a 2-D nonzero of a
+    block's (B, n) mask (measured: docs/performance.md, 'Design measurements')."""
+    rows, cells = xp.divmod(xp.flatnonzero(mask), mask.shape[1])
     counts = mask.sum(axis=1)
     width = max(int(counts.max()) if len(counts) else 0, 1)
     slots = xp.arange(len(rows)) - (xp.cumsum(counts) - counts)[rows]
