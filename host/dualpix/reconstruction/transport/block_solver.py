@@ -293,7 +293,8 @@ def _padded(mask: Any, xp: Any) -> tuple[Any, Any]:
 
     One flat search, then rows and columns divided out: far cheaper than a 2-D nonzero of a
     block's (B, n) mask (measured: docs/performance.md, 'Design measurements')."""
-    rows, cells = xp.divmod(xp.flatnonzero(mask), mask.shape[1])
+    found = xp.flatnonzero(mask)
+    rows, cells = found // mask.shape[1], found % mask.shape[1]
     counts = mask.sum(axis=1)
     width = max(int(counts.max()) if len(counts) else 0, 1)
     slots = xp.arange(len(rows)) - (xp.cumsum(counts) - counts)[rows]
