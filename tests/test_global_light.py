@@ -161,6 +161,37 @@ def test_with_camera_noise_global_light_stays_within_target(signs):
     assert random < 0.006 and structured < 0.02  # measured 0.27 %, 0.99 %
 
 
+def _from_a_nearby_wall(direct: np.ndarray, camera: tuple[int, int], share: float) -> np.ndarray:
+    """Each pixel gets ``share`` of its light from a bright spot of the pattern grid that moves
+    with the pixel's place in the camera image, times a texture: smooth across the image, but
+    of high rank over the whole of it (no few fields mix to it)."""
+    rng = np.random.default_rng(11)
+    yy, xx = np.mgrid[: GRID[0], : GRID[1]] / GRID[0]
+    py, px = np.divmod(np.arange(len(direct)), camera[1])
+    cy, cx = (0.1 + 0.8 * py / camera[0])[:, None], (0.1 + 0.8 * px / camera[1])[:, None]
+    fields = np.exp(-((xx.ravel() - cx) ** 2 + (yy.ravel() - cy) ** 2) / (2 * 0.15**2))
+    fields *= rng.uniform(0.5, 1.0, (len(direct), 1))
+    fields *= (share / (1 - share) * direct.sum(axis=1) / fields.sum(axis=1))[:, None]
+    return direct + fields
+
+
+def test_neighbouring_pixels_share_their_global_light_where_the_whole_image_cannot(signs):
+    """Global light that changes across the image is of low rank only over a patch of it:
+    shared among neighbours (the camera's layout given), noisy half planes and spots relight
+    far closer to the truth than shared over all pixels as one group."""
+    camera = (24, 24)
+    truth = _from_a_nearby_wall(_direct(camera[0] * camera[1], seed=12), camera, 0.3)
+    y, noise, flood = _scan(signs, truth, 0.01, seed=13)
+    one_group = reconstruct_transport(signs, y, noise, GRID, flood=flood)
+    neighbours = reconstruct_transport(signs, y, noise, GRID, flood=flood, camera_shape=camera)
+    assert (neighbours.coefficients != one_group.coefficients).nnz == 0
+    _, structured_one = _relight_errors(_dense(one_group), truth)
+    _, structured = _relight_errors(_dense(neighbours), truth)
+    assert structured < 0.8 * structured_one  # measured 1.31 % and 0.86 %
+    with pytest.raises(DualpixError, match="camera shape"):
+        reconstruct_transport(signs, y, noise, GRID, flood=flood, camera_shape=(24, 25))
+
+
 def test_direct_only_rows_keep_their_sparse_result_exactly(signs):
     truth = _direct(40, seed=5)
     y, noise, flood = _scan(signs, truth, 0.0)
@@ -177,7 +208,13 @@ def test_processes_give_the_same_global_part_as_one_process(signs):
     y, noise, flood = _scan(signs, truth, 0.01)
     runs = [
         reconstruct_transport(
-            signs, y, noise, GRID, TransportSettings(block=8, workers=workers), flood=flood
+            signs,
+            y,
+            noise,
+            GRID,
+            TransportSettings(block=8, workers=workers),
+            flood=flood,
+            camera_shape=(1, 24),  # tiles of 16 and 8 + 16 pixels
         )
         for workers in (None, 2)
     ]

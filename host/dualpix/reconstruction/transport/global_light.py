@@ -22,9 +22,9 @@ second pursuit, on the measurements less that light, finds the direct support th
 no longer disguises (its screening products derived from the first's, not made again);
 support and tents are then fitted jointly by least squares, and the joint model is kept
 where it lowers the residual by more than its extra unknowns are expected to (Akaike's
-criterion with the scan's own noise level). Last, the weights of all pixels are shared out
-(:func:`shared_weights`): global light is low rank across pixels, so what many pixels see is
-kept and each pixel's own noise dropped.
+criterion with the scan's own noise level). Last, the weights are shared out among
+neighbouring pixels (:func:`shared_weights`): global light is of low rank across a patch of
+the image, so what many pixels see is kept and each pixel's own noise dropped.
 """
 
 from collections.abc import Callable
@@ -65,6 +65,9 @@ UNEXPLAINED = 0.2
 """a sparse result whose held-back error exceeds this share of its held-back rows' norm is
 pursued again (:func:`_trusted`; measured: docs/performance.md, 'Global light')"""
 _BUDGET, _ITERATIONS = STOP_REASONS.index("budget"), STOP_REASONS.index("iterations")
+TILE = 16
+"""camera pixels per side of the tiles whose pixels share their tent weights
+(:func:`shared_weights`; measured: docs/performance.md, 'Global light')"""
 FIT_SIGMAS = 3.0
 """a sparse result fits when its residual is within this many standard deviations of pure
 noise's (k σ², a χ² of k degrees of freedom) and it misses the flood-lit value by less than
@@ -340,17 +343,24 @@ def _joint_fit(
     return values, tent_weights, rss
 
 
-def shared_weights(weights: np.ndarray, noise: np.ndarray, seen: np.ndarray) -> np.ndarray:
+def shared_weights(
+    weights: np.ndarray,
+    noise: np.ndarray,
+    seen: np.ndarray,
+    camera_shape: tuple[int, int] | None = None,
+) -> np.ndarray:
     """The tent weights G (r, m) with their noise shared out across camera pixels.
 
-    Global light is mostly low rank across pixels (a wall lights every pixel of the scene, in
-    proportions that vary slowly), while each pixel's own estimate carries noise σᵢ² (SᵀS)⁻¹
-    (S = ``seen``). Whitened by that, the noise is about i.i.d. N(0, 1), whose singular values
-    stay below √r + √m; components above that bound are light seen by many pixels, the rest
-    noise. Each kept singular value is shrunk by the amount noise inflates it
-    (:func:`shrunk_singular_values`): keeping a component whole keeps its share of every pixel's
-    noise, which a half plane or a spot relit from many pixels adds up. Pixels without a global
-    part, and scans without noise, are left as they are.
+    Each pixel's own estimate carries noise σᵢ² (SᵀS)⁻¹ (S = ``seen``), far more than a half
+    plane or a spot relit from many pixels can bear. Whitened by it, the noise is about i.i.d.
+    N(0, 1), and light that many pixels see stands out of it as a few large singular values.
+    Global light is smooth across the image (neighbouring pixels see nearly the same walls),
+    so it is shared tile by tile (:data:`TILE`): a tile's light is of lower rank than the
+    whole image's, whose spectrum falls slowly, so fewer of its components drown in the noise.
+    The tiles of four tilings, offset by half a tile, are averaged: every pixel shares with
+    neighbours on all sides. Without a ``camera_shape`` (rows not laid out as an image), all
+    pixels form one tile. Pixels without a global part, and scans without noise, are left as
+    they are.
     """
     rows = np.flatnonzero(np.any(weights != 0, axis=1))
     sigma = np.asarray(noise, dtype=np.float64)[rows]
@@ -362,12 +372,30 @@ def shared_weights(weights: np.ndarray, noise: np.ndarray, seen: np.ndarray) -> 
     root = (vectors * np.sqrt(values)) @ vectors.T
     inverse_root = (vectors / np.sqrt(values)) @ vectors.T
     whitened = (weights[rows].astype(np.float64) / sigma[:, None]) @ root
-    left, singular, right = np.linalg.svd(whitened, full_matrices=False)
-    shrunk = shrunk_singular_values(singular, whitened.shape)
-    low_rank = (left * shrunk) @ right
+    tilings = [np.zeros(len(rows), dtype=np.int64)] if camera_shape is None else []
+    if camera_shape is not None:
+        y, x = np.divmod(rows, camera_shape[1])
+        half = TILE // 2
+        columns = -(-(camera_shape[1] + half) // TILE)
+        for dy, dx in ((0, 0), (0, half), (half, 0), (half, half)):
+            tilings.append(((y + dy) // TILE) * columns + (x + dx) // TILE)
+    shared = np.zeros_like(whitened)
+    for tile in tilings:
+        order = np.argsort(tile, kind="stable")
+        for members in np.split(order, np.flatnonzero(np.diff(tile[order])) + 1):
+            shared[members] += _shrunk(whitened[members])
+    shared /= len(tilings)
     out = weights.copy()
-    out[rows] = ((low_rank @ inverse_root) * sigma[:, None]).astype(weights.dtype)
+    out[rows] = ((shared @ inverse_root) * sigma[:, None]).astype(weights.dtype)
     return out
+
+
+def _shrunk(whitened: np.ndarray) -> np.ndarray:
+    """A matrix of low rank plus i.i.d. N(0, 1) noise with each singular value shrunk by what
+    the noise adds to it (:func:`shrunk_singular_values`): a component kept whole keeps its
+    share of every pixel's noise, which a half plane relit from many pixels adds up."""
+    left, singular, right = np.linalg.svd(whitened, full_matrices=False)
+    return (left * shrunk_singular_values(singular, whitened.shape)) @ right
 
 
 def shrunk_singular_values(singular: np.ndarray, shape: tuple[int, int]) -> np.ndarray:

@@ -161,17 +161,24 @@ def reconstruct_transport(
     settings: TransportSettings = TransportSettings(),
     progress=None,
     flood: np.ndarray | None = None,
+    camera_shape: tuple[int, int] | None = None,
 ) -> TransportResult:
     """Solve yᵢ = A tᵢ for every pixel column of ``measurements`` (k x r).
 
     ``signs`` is the k x n ±1 pattern matrix (or, for Walsh-Hadamard rows, their fast operator:
     then Aᵀ is never formed in the spatial basis), ``noise`` the per-pixel noise level (r,),
     ``flood`` the per-pixel flood-lit value (r,), which the global part and ``basis="auto"``
-    need (without it, rows are sparse only). ``progress(done, total)`` is called after each
-    block.
+    need (without it, rows are sparse only). ``camera_shape`` lays the r pixels out as the
+    camera's image (row-major), so that the global part's weights are shared among neighbours
+    (:func:`~dualpix.reconstruction.transport.global_light.shared_weights`); without it all
+    pixels share them as one group. ``progress(done, total)`` is called after each block.
     """
+    if camera_shape is not None and math.prod(camera_shape) != np.size(noise):
+        raise DualpixError(
+            f"camera shape {camera_shape} does not hold the {np.size(noise)} pixels measured"
+        )
     channel = Channel(measurements, noise, flood)
-    (result,) = _reconstruct(signs, [channel], projector_shape, settings, progress)
+    (result,) = _reconstruct(signs, [channel], projector_shape, settings, progress, camera_shape)
     return result
 
 
@@ -181,8 +188,10 @@ def _reconstruct(
     projector_shape: tuple[int, int],
     settings: TransportSettings,
     progress,
+    camera_shape: tuple[int, int] | None,
 ) -> Iterator[TransportResult]:
-    """Each channel solved in turn with one Aᵀ per basis and one runner."""
+    """Each channel solved in turn with one Aᵀ per basis and one runner; ``camera_shape``
+    (or None) is how the channels' pixels lie in the image."""
     bases = [make_basis(name, projector_shape) for name in settings.bases]
     n = patterns.shape[1]
     with fixed_products() as products:  # the same Aᵀ bits at any load and core count
@@ -214,7 +223,9 @@ def _reconstruct(
             result = _solve_channel(run, patterns.shape, channel, settings.block, progress)
             if result.global_weights is not None:
                 with one_blas_thread():  # the same bits at any core count
-                    weights = shared_weights(result.global_weights, channel.noise, model.seen)
+                    weights = shared_weights(
+                        result.global_weights, channel.noise, model.seen, camera_shape
+                    )
                 result = replace(result, global_functions=model.functions, global_weights=weights)
             yield result
 
@@ -349,7 +360,9 @@ def transport_from_scan(
             flood -= 2.0 * dark_level.reshape(-1)
             yield Channel(up - down, differential_noise(up, down), flood)
 
-    results = _reconstruct(patterns, channel_data(), acquisition.pattern_shape, settings, progress)
+    results = _reconstruct(
+        patterns, channel_data(), acquisition.pattern_shape, settings, progress, camera_shape
+    )
     shapes = (camera_shape, acquisition.pattern_shape)
     transports = []
     for result in results:
