@@ -372,13 +372,7 @@ def shared_weights(
     root = (vectors * np.sqrt(values)) @ vectors.T
     inverse_root = (vectors / np.sqrt(values)) @ vectors.T
     whitened = (weights[rows].astype(np.float64) / sigma[:, None]) @ root
-    tilings = [np.zeros(len(rows), dtype=np.int64)] if camera_shape is None else []
-    if camera_shape is not None:
-        y, x = np.divmod(rows, camera_shape[1])
-        half = TILE // 2
-        columns = -(-(camera_shape[1] + half) // TILE)
-        for dy, dx in ((0, 0), (0, half), (half, 0), (half, half)):
-            tilings.append(((y + dy) // TILE) * columns + (x + dx) // TILE)
+    tilings = _tilings(rows, camera_shape)
     shared = np.zeros_like(whitened)
     for tile in tilings:
         order = np.argsort(tile, kind="stable")
@@ -388,6 +382,18 @@ def shared_weights(
     out = weights.copy()
     out[rows] = ((shared @ inverse_root) * sigma[:, None]).astype(weights.dtype)
     return out
+
+
+def _tilings(rows: np.ndarray, camera_shape: tuple[int, int] | None) -> list[np.ndarray]:
+    """Each of ``rows``' pixels' tile in each tiling: four tilings of TILE x TILE pixels,
+    offset by half a tile; one tile of all pixels without the camera's layout."""
+    if camera_shape is None:
+        return [np.zeros(len(rows), dtype=np.int64)]
+    y, x = np.divmod(rows, camera_shape[1])
+    half = TILE // 2
+    columns = -(-(camera_shape[1] + half) // TILE)  # tiles per row in any tiling
+    offsets = ((0, 0), (0, half), (half, 0), (half, half))
+    return [((y + dy) // TILE) * columns + (x + dx) // TILE for dy, dx in offsets]
 
 
 def _shrunk(whitened: np.ndarray) -> np.ndarray:
