@@ -188,8 +188,9 @@ def test_neighbouring_pixels_share_their_global_light_where_the_whole_image_cann
     _, structured_one = _relight_errors(_dense(one_group), truth)
     _, structured = _relight_errors(_dense(neighbours), truth)
     assert structured < 0.8 * structured_one  # measured 1.31 % and 0.86 %
-    with pytest.raises(DualpixError, match="camera shape"):
-        reconstruct_transport(signs, y, noise, GRID, flood=flood, camera_shape=(24, 25))
+    for wrong in ((24, 25), (-24, -24), (576,)):
+        with pytest.raises(DualpixError, match="camera shape"):
+            reconstruct_transport(signs, y, noise, GRID, flood=flood, camera_shape=wrong)
 
 
 def test_direct_only_rows_keep_their_sparse_result_exactly(signs):

@@ -173,7 +173,9 @@ def reconstruct_transport(
     (:func:`~dualpix.reconstruction.transport.global_light.shared_weights`); without it all
     pixels share them as one group. ``progress(done, total)`` is called after each block.
     """
-    if camera_shape is not None and math.prod(camera_shape) != np.size(noise):
+    if camera_shape is not None and (
+        len(camera_shape) != 2 or min(camera_shape) < 1 or math.prod(camera_shape) != np.size(noise)
+    ):
         raise DualpixError(
             f"camera shape {camera_shape} does not hold the {np.size(noise)} pixels measured"
         )
