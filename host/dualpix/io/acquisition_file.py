@@ -388,7 +388,7 @@ def _read_series(path: Path, group, completed: int, pattern_shape: tuple[int, in
                 f"{path}: {prefix}patterns hold values outside 0..255; they are not packed bits"
             )
         packed = packed.astype(np.uint8)
-    positive, negative = (d[:completed].astype(np.float32) for d in halves)
+    positive, negative = (d[:completed].astype(np.float32, copy=False) for d in halves)
     for name, values in (("positive", positive), ("negative", negative)):
         bad = np.flatnonzero(~np.isfinite(values.reshape(completed, -1)).all(axis=1))
         if bad.size:
