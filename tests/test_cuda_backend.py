@@ -20,8 +20,8 @@ CUPY_HAS = {
     "abs", "all", "any", "arange", "argmax", "argpartition", "argsort", "asarray",
     "ascontiguousarray", "broadcast_to", "concatenate", "cumsum", "diagonal", "einsum", "empty",
     "eye", "flatnonzero", "float32", "float64", "full", "inf", "int8", "int64", "matmul", "max",
-    "maximum", "mean", "minimum", "nonzero", "ones", "pad", "searchsorted", "sqrt", "subtract",
-    "sum", "take", "take_along_axis", "uint8", "where", "zeros", "zeros_like",
+    "maximum", "mean", "minimum", "nonzero", "ones", "pad", "partition", "searchsorted", "sqrt",
+    "subtract", "sum", "take", "take_along_axis", "uint8", "where", "zeros", "zeros_like",
 }  # fmt: skip
 """what the solver may call on its array module: each is in CuPy's documented API"""
 

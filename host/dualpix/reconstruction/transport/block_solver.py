@@ -50,6 +50,8 @@ GROW_RADIUS = 2
 """cells on each side of a found atom that join the pool (5 x 5 around it)"""
 GROW_CORE = 0.1
 """atoms at least this share of the largest coefficient seed the growth"""
+SAMPLE = 16
+"""every SAMPLE-th cell of a row sets the threshold that cuts a top-k's cells (``_top``)"""
 BATCH = 64
 """pixels pursued together: bounds the gathered pool atoms to BATCH x pool x k floats"""
 RESIDUAL_FLOOR = 1e-6
@@ -360,8 +362,31 @@ def _neighbours(cells: Any, layout: tuple[int, int], xp: Any) -> tuple[Any, Any]
 
 
 def _top(score: Any, count: int, xp: Any) -> Any:
-    """The ``count`` highest-scoring cells of each row (in no particular order)."""
+    """The ``count`` highest-scoring cells of each row (in no particular order).
+
+    Partitioning all n cells of a row costs several passes over it, so only the cells above a
+    threshold that about twice ``count`` of them pass are partitioned: the threshold is read
+    off every SAMPLE-th cell. A row the sample misjudges (fewer than ``count`` pass, or over
+    8 x ``count``: ties) is partitioned whole.
+    """
     n = score.shape[1]
     if count >= n:
         return xp.broadcast_to(xp.arange(n), score.shape).copy()
-    return xp.argpartition(score, n - count, axis=1)[:, n - count :]
+    sample = score[:, ::SAMPLE]
+    rank = sample.shape[1] - (2 * count // SAMPLE + 1)
+    if rank < 0:
+        return xp.argpartition(score, n - count, axis=1)[:, n - count :]
+    passed = score >= xp.partition(sample, rank, axis=1)[:, rank : rank + 1]
+    passing = passed.sum(axis=1)
+    whole = (passing < count) | (passing > 8 * count)
+    if bool(whole.all()):
+        return xp.argpartition(score, n - count, axis=1)[:, n - count :]
+    passed[whole] = False
+    cells, present = _padded(passed, xp)
+    values = xp.where(present, score[xp.arange(len(score))[:, None], cells], -xp.inf)
+    width = cells.shape[1]
+    best = xp.argpartition(values, width - count, axis=1)[:, width - count :]
+    top = xp.take_along_axis(cells, best, axis=1)
+    if bool(whole.any()):
+        top[whole] = xp.argpartition(score[whole], n - count, axis=1)[:, n - count :]
+    return top
