@@ -27,7 +27,9 @@ neighbouring pixels (:func:`shared_weights`): global light is of low rank across
 the image, so what many pixels see is kept and each pixel's own noise dropped.
 """
 
+import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -373,11 +375,17 @@ def shared_weights(
     inverse_root = (vectors / np.sqrt(values)) @ vectors.T
     whitened = (weights[rows].astype(np.float64) / sigma[:, None]) @ root
     tilings = _tilings(rows, camera_shape)
-    shared = np.zeros_like(whitened)
+    tiles = []
     for tile in tilings:
         order = np.argsort(tile, kind="stable")
-        for members in np.split(order, np.flatnonzero(np.diff(tile[order])) + 1):
-            shared[members] += _shrunk(whitened[members])
+        tiles += np.split(order, np.flatnonzero(np.diff(tile[order])) + 1)
+    shared = np.zeros_like(whitened)
+    # LAPACK lets go of the GIL: threads share the tiles out, and the sums follow the tiles'
+    # order, so the bits are those of one thread
+    with ThreadPoolExecutor(os.cpu_count() or 1) as pool:
+        low_ranks = pool.map(lambda members: _shrunk(whitened[members]), tiles)
+        for members, low_rank in zip(tiles, low_ranks, strict=True):
+            shared[members] += low_rank
     shared /= len(tilings)
     out = weights.copy()
     out[rows] = ((shared @ inverse_root) * sigma[:, None]).astype(weights.dtype)
