@@ -20,8 +20,8 @@ from dualpix.reconstruction.operators import HadamardOperator
 
 READ_BACK = 256
 """cells read out of the transform at a time: their rows stay in cache while they are turned
-into columns of the (B, n) result (2.4x faster than one gather and transpose at Fig. 2 size)"""
-
+into columns of the (B, n) result (faster than one gather and transpose: docs/performance.md,
+'Where the time of a block goes')"""
 
 WIDENED_CELLS = 4096
 """atoms widened to float64 at a time for a float64 product (a slice, not a copy of Aᵀ)"""

@@ -179,7 +179,7 @@ def solve_block(
     fit = y.shape[1] - held_back_rows(y.shape[1], held_back) if held_back > 0 else None
     if correlations is None:
         correlations = xp.abs(atoms.correlate(y))
-    pools = _pools(correlations, *_seeds(correlations, y, xp), layout, pool, xp)
+    pools = _pools(correlations, *_seeds(correlations, row_norms(y, xp), xp), layout, pool, xp)
     best = _pursue(atoms, pools, y, tol, rule, fit, xp)
     scale = row_norms(y[:, fit:] if fit is not None else y, xp)
     todo = xp.flatnonzero(best.error < ROUND_LIMIT * scale)
@@ -187,13 +187,15 @@ def solve_block(
         todo = todo[(best.stopped[todo] != TOLERANCE) & (best.stopped[todo] != _BUDGET)]
         if len(todo) == 0:
             break
-        correlations = xp.abs(atoms.correlate(best.residual[todo]))
-        seeds, found = _seeds(correlations, best.residual[todo], xp)
+        residual = best.residual[todo]
+        norms = row_norms(residual, xp)
+        correlations = xp.abs(atoms.correlate(residual))
+        seeds, found = _seeds(correlations, norms, xp)
         hidden = xp.flatnonzero(found.any(axis=1))
         todo, correlations = todo[hidden], correlations[hidden]
         if len(todo) == 0:
             break
-        strong = xp.max(correlations, axis=1) > AGAIN_SEED * row_norms(best.residual[todo], xp)
+        strong = xp.max(correlations, axis=1) > AGAIN_SEED * norms[hidden]
         cells, core = _support(best, todo, xp)
         cells = xp.concatenate([cells, seeds[hidden]], axis=1)
         core = xp.concatenate([core, found[hidden]], axis=1)
@@ -203,9 +205,10 @@ def solve_block(
     return best
 
 
-def _seeds(correlations: Any, y: Any, xp: Any) -> tuple[Any, Any]:
-    """Cells correlating far above the cross-talk of ``y``: (B, s) cells and which are real."""
-    return _padded(correlations > SEED * row_norms(y, xp)[:, None], xp)
+def _seeds(correlations: Any, norms: Any, xp: Any) -> tuple[Any, Any]:
+    """Cells correlating far above the cross-talk of rows of these ``norms`` (±1 patterns:
+    ‖y‖): (B, s) cells and which are real."""
+    return _padded(correlations > SEED * norms[:, None], xp)
 
 
 def _pursue(
