@@ -38,6 +38,7 @@ def frames_reference(tmp_path_factory):
         "flip@3,drop@5,stall@7:0.4,reset@9,lose@11,dup@12",
         "extra-edge@4",
         "extra-edge@4,replay@0",  # the restart after the extra edge: a count a frame ahead
+        "extra-edge@4,replay@0,burst@0",  # ... and its first edge missed: no batch at its head
         "lose@0",  # the dark reading's batch: shown again, and counted
     ],
 )

@@ -246,7 +246,10 @@ class ScreenTrigger:
         self.frames_seen = 0
         """packed frames latched since power-on: what ``extra-edge@N`` counts"""
         self.armed_on_planes = 0
-        """plane streams armed with a packed frame on the screen: what ``replay@N`` counts"""
+        """plane streams armed with a packed frame on the screen: what ``replay@N`` and
+        ``burst@N`` count"""
+        self._burst = False
+        """the first two edges of this stream reach the firmware at one poll (``burst@N``)"""
         self._handler = None
         self._edge = P.EDGE_RISING
         self._seen: int | None = None
@@ -259,16 +262,17 @@ class ScreenTrigger:
         self._seen = self.reader.frame_number()
         self._due.clear()
         self._edges = 0
+        self._burst = False
         if self.adc is not None:
             self.adc.forget_planes()
             if self.adc.planes and self._seen is not None:
-                self._replay_fault()
+                armed, self.armed_on_planes = self.armed_on_planes, self.armed_on_planes + 1
+                if self.faults and self.faults.take(("replay",), armed):
+                    self._replay()
+                self._burst = bool(self.faults and self.faults.take(("burst",), armed))
 
-    def _replay_fault(self) -> None:
+    def _replay(self) -> None:
         """``replay@N``: the frame on the screen plays again from its first plane now."""
-        armed, self.armed_on_planes = self.armed_on_planes, self.armed_on_planes + 1
-        if not (self.faults and self.faults.take(("replay",), armed)):
-            return
         if self.adc.latch_planes(0) is None:
             return
         clock, planes = self.clock, self.adc.planes
@@ -321,6 +325,12 @@ class ScreenTrigger:
                 self._due += due
                 self._seen = shown
         if self._due and clock.ticks_diff(now, self._due[0][0]) >= 0:
+            if self._burst and len(self._due) > 1:  # ``burst@N``: one poll for two edges
+                if clock.ticks_diff(now, self._due[1][0]) < 0:
+                    return
+                self._burst = False
+                (_, missed), (tick, count) = self._due.pop(0), self._due[0]
+                self._due[0] = (tick, missed + count)
             tick, count = self._due.pop(0)
             for _ in range(count):  # a burst: the firmware takes the last, flagged as overrun
                 self._edges += 1

@@ -25,8 +25,8 @@ Answer faults (board -> host), at the N-th RESULT:
 
 In a plane stream (BATCH_START) there are no MEASUREs or RESULTs: N counts the STREAM_BATCH
 frames the board sends; the answer faults hit that batch, ``stall`` holds the board's output for
-S seconds, ``reset`` and ``vanish`` drop the batch and reboot or close the port. One fault is
-the DLP's, not the link's, and so is a second:
+S seconds, ``reset`` and ``vanish`` drop the batch and reboot or close the port. Three faults
+are the DLP's or the board's, not the link's:
 
 - ``extra-edge``: a spurious pulse on the trigger input halfway into the 7th plane of the N-th
   packed frame the board sees (a glitch on the cable): every later reading of that stream
@@ -35,13 +35,16 @@ the DLP's, not the link's, and so is a second:
   first), the DLP plays that frame once more from its first plane (the stream began just before
   a frame's first trigger): the board's edge count runs a whole frame ahead of the host's, with
   every count and spacing as it should be.
+- ``burst``: at the N-th plane stream armed while a packed frame is on the screen, its first
+  two edges reach the firmware at one poll (a busy board): the first is missed, so its batches
+  begin one edge on, the first flagged as overrun.
 """
 
 from dataclasses import dataclass, field
 
 REQUEST_FAULTS = ("flip-in", "drop-in", "lose-in", "stall", "reset", "vanish")
 ANSWER_FAULTS = ("flip", "drop", "lose", "dup", "late")
-TRIGGER_FAULTS = ("extra-edge", "replay")
+TRIGGER_FAULTS = ("extra-edge", "replay", "burst")
 TIMED = ("stall", "vanish", "late")
 DEFAULT_SECONDS = {"stall": 1.0, "vanish": 0.5, "late": 1.0}
 

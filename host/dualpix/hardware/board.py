@@ -272,8 +272,10 @@ class Board:
         to be those edges': a batch lost or damaged, edges missed (FLAG_OVERRUN), the board
         restarted, or extra edges (an edge at or past ``limit``, the edges the host's frames
         account for, or a batch whose edges are not ``period_us`` apart), or, with
-        ``shown_at`` (``time.perf_counter()`` when the frame reached the display), a first
-        edge that came before it: a count a whole frame ahead passes every other check. On
+        ``shown_at`` (``time.perf_counter()`` when the frame reached the display), an edge
+        asked for that came before it (its time read off its batch's stamps, as batches need
+        not begin at a frame's first edge): a count a whole frame ahead passes every other
+        check. On
         extra or early edges the stream is started again (its count from 0 at the next
         frame). Nothing is retried: the caller shows the frame again."""
         s = self.settings
@@ -342,12 +344,15 @@ class Board:
             self.stats.extra_edges += 1
             self._configured = False  # start the stream again, its count from 0
             return False
+        kept = max(start, first)  # the batch's first edge asked for, wherever the batch begins
+        if kept <= last and shown_at is not None:
+            step = span / (len(values) - 1) if len(values) > 1 else 0
+            if self._before((t_first + round((kept - start) * step)) & 0xFFFFFFFF, shown_at):
+                self.stats.early_edges += 1
+                self._configured = False  # the count is off: start the stream again
+                return False
         if flags & P.FLAG_OVERRUN and start > first:
             self.stats.missed_edges += 1
-            return False
-        if start == first and shown_at is not None and self._before(t_first, shown_at):
-            self.stats.early_edges += 1
-            self._configured = False  # the count is off: start the stream again
             return False
         for j, value in enumerate(values):
             if start + j >= first:
