@@ -14,7 +14,8 @@ ROOT = Path(__file__).parents[1]
 DEVICE = ROOT / "device"
 PACKAGE = DEVICE / "dualpix_device"
 RUNNER = DEVICE / "tests" / "run.py"
-FIRMWARE_FILES = [*sorted(PACKAGE.glob("*.py")), DEVICE / "main.py"]
+FIRMWARE_FILES = sorted(PACKAGE.glob("*.py"))
+"""the package's modules and the board's main.py, which lives in the package"""
 FORBIDDEN = {"__future__", "typing", "dataclasses", "enum", "abc"}
 # What the firmware may import: modules every MicroPython port with the features has.
 ALLOWED = {"struct", "binascii", "json", "sys", "time", "select", "micropython"}

@@ -55,7 +55,7 @@ PICO_CODES = 4096
 ADS_CODES = 32768
 ADS_RANGE_V = 2.048
 MAIN_CALL = "    main()\n"
-MAIN_PY = Path(__file__).parents[1] / "device" / "main.py"
+MAIN_PY = Path(__file__).parents[1] / "device" / "dualpix_device" / "main.py"
 
 
 def _main_with(tmp_path, options: str):

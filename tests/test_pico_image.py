@@ -2,10 +2,13 @@
 in one UF2, read back block by block and mounted; bad inputs are one line. No emulator needed."""
 
 import json
+import shutil
+from pathlib import Path
 
 import pytest
 from littlefs import LittleFS
 
+import dualpix_device
 from dualpix.cli.command import main
 from dualpix.errors import DualpixError
 from dualpix.hardware import pico_image as image
@@ -50,8 +53,25 @@ def test_its_filesystem_holds_the_compiled_firmware_and_the_label(written):
         with fs.open(path, "rb") as handle:
             assert handle.read() == data, path
     assert all(name.endswith(".mpy") for name in fs.listdir("dualpix_device"))
+    assert "main.mpy" not in fs.listdir("dualpix_device")  # the entry point is the root's
     with fs.open("label.txt", "r") as handle:
         assert handle.read() == "rig=left\n"
+
+
+def test_an_installed_package_alone_gives_the_boards_files(tmp_path):
+    """A wheel installs the dualpix_device package and nothing beside it: the board's main.py
+    comes from the package, to the board's root, and not into the board's package."""
+    source = Path(dualpix_device.__file__).parent
+    site = tmp_path / "site-packages"
+    shutil.copytree(source, site / "dualpix_device", ignore=shutil.ignore_patterns("__pycache__"))
+    files = image.firmware_files(device_dir=site, compiled=False)
+    assert files["main.py"] == (source / "main.py").read_bytes()
+    assert b"board_pico import main" in files["main.py"]
+    assert "dualpix_device/main.py" not in files
+    assert files["dualpix_device/firmware.py"] == (source / "firmware.py").read_bytes()
+    (site / "dualpix_device" / "main.py").unlink()
+    with pytest.raises(DualpixError, match=r"give the board's main\.py with --main"):
+        image.firmware_files(device_dir=site, compiled=False)
 
 
 def test_the_same_inputs_give_the_same_bytes(written, tmp_path):

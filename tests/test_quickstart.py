@@ -45,7 +45,7 @@ def test_the_page_gives_the_real_commands():
     """The hardware steps are docs/hardware.md's; the sensor URL is the board's serial port."""
     for command in (
         "mpremote fs cp device/dualpix_device/*.py :dualpix_device/",
-        "mpremote fs cp device/main.py :main.py",
+        "mpremote fs cp device/dualpix_device/main.py :main.py",
         "dualpix devices",
         "dualpix calibrate --sensor serial:///dev/ttyACM0",
         "dualpix scan single-pixel --sensor 'serial:///dev/ttyACM0?integration_us=16000'",

@@ -43,27 +43,30 @@ _HEADER = struct.Struct("<8I")
 LABEL_FILE = "label.txt"
 MPY_HEADER = b"M\x06"
 MPY_ARCH = "armv6m"
+BOARD_MAIN = "main.py"
+"""the board's entry point in the dualpix_device package: it goes to the board's root"""
 
 
 def firmware_files(
     device_dir: Path | None = None, main: Path | None = None, compiled: bool = True
 ) -> dict[str, bytes]:
-    """The files a board needs, by their path on the board: ``main.py`` (``main`` if given) and
-    every ``dualpix_device/*.py`` (never a ``__pycache__``) from the source checkout, as ``.mpy``
-    when ``compiled``."""
+    """The files a board needs, by their path on the board: ``main.py`` (the package's own,
+    ``BOARD_MAIN``, unless ``main`` is given) and every other ``dualpix_device/*.py`` (never a
+    ``__pycache__``), as ``.mpy`` when ``compiled``. The package is the installed one, so a
+    pip-installed dualpix builds a board's files as a source checkout does."""
     if device_dir is None:
         import dualpix_device
 
         device_dir = Path(dualpix_device.__file__).resolve().parent.parent
     package = device_dir / "dualpix_device"
-    main = main or device_dir / "main.py"
+    main = main or package / BOARD_MAIN
     if not main.is_file() or not package.is_dir():
         raise DualpixError(
-            f"{main}: not found beside the dualpix_device package; run from a dualpix source "
-            "checkout, or give the board's main.py with --main"
+            f"{main}: not found in the dualpix_device package; reinstall dualpix, or give "
+            "the board's main.py with --main"
         )
     files = {"main.py": main.read_bytes()}
-    sources = sorted(package.glob("*.py"))
+    sources = sorted(p for p in package.glob("*.py") if p.name != BOARD_MAIN)
     with tempfile.TemporaryDirectory(prefix="dualpix-mpy-") as scratch:
         for source in sources:
             name = f"dualpix_device/{source.name}"
