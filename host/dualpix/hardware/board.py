@@ -275,9 +275,8 @@ class Board:
         ``shown_at`` (``time.perf_counter()`` when the frame reached the display), an edge
         asked for that came before it (its time read off its batch's stamps, as batches need
         not begin at a frame's first edge): a count a whole frame ahead passes every other
-        check. On
-        extra or early edges the stream is started again (its count from 0 at the next
-        frame). Nothing is retried: the caller shows the frame again."""
+        check. On extra or early edges the stream is started again (its count from 0 at the
+        next frame). Nothing is retried: the caller shows the frame again."""
         s = self.settings
         timeout = s.timeout + count * (period_us or 0) / 1e6
         streams = self.streams
