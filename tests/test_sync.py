@@ -31,8 +31,10 @@ def test_virtual_display_shows_the_previous_frame_until_latency_then_ramps():
 def test_calibrate_measures_latency_and_settle_of_the_virtual_display(capsys):
     assert main(["calibrate", "--sensor", LATE, "--flashes", "3", "--window", "160", "--json"]) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    # timed on the wall clock: a busy machine adds its scheduling delay (measured up to 46 ms
-    # of latency at load 5, more at load 8), never takes any away
+    # timed on the wall clock and read off on the late side of each crossing: a busy machine
+    # adds its scheduling delay and the gaps between its readings (measured up to 46 ms of
+    # latency at load 5, more at load 8), never takes any away; the true settle is 8 ms (10 to
+    # 90 % of a 10 ms ramp)
     assert 24 <= report["latency_ms"] <= 160 and 5 <= report["settle_ms"] <= 80
     assert report["wait_ms"] >= report["latency_ms"] + report["settle_ms"]
     with pytest.raises(DualpixError, match="did not brighten"):

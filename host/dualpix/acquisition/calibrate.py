@@ -3,7 +3,11 @@
 The region is flashed from black to full white while the sensor is read as fast as it
 answers; the reading's rise is timed from the moment the frame was shown. Latency is the time
 to 10 % of the step, settle the time from there to 90 %; the wait to give ``scan --wait`` is
-the worst flash's latency plus settle, with a margin.
+the worst flash's latency plus settle, with a margin. Readings come as fast as the sensor and
+the machine allow, so each crossing is known only to lie between two readings; both figures
+are read off on the late side (latency at the first reading past 10 %, settle from the last
+reading below 10 % to the first past 90 %), so sparse readings on a busy machine can lengthen
+them, never shorten them.
 """
 
 import math
@@ -90,6 +94,8 @@ def _flash(projector, sensor, grid_shape, flash: int, window: float) -> tuple[fl
             f"the sensor did not brighten when the projector flashed (dark {low:g}, lit "
             f"{high:g}); point it at the lit region, or lengthen --window"
         )
-    rise = times[np.argmax(values >= low + 0.1 * step)]
+    first = int(np.argmax(values >= low + 0.1 * step))
+    rise = times[first]
+    before = times[first - 1] if first else 0.0  # the last reading below 10 %, or the showing
     top = times[np.argmax(values >= low + 0.9 * step)]
-    return 1e3 * rise, 1e3 * max(top - rise, 0.0), step
+    return 1e3 * rise, 1e3 * max(top - before, 0.0), step
