@@ -293,14 +293,16 @@ def _widen(solution: BlockSolution, width: int, xp: Any) -> BlockSolution:
     )
 
 
-def _padded(mask: Any, xp: Any) -> tuple[Any, Any]:
-    """The true entries of each row of ``mask`` as (B, s) column indices and a presence mask.
+def _padded(mask: Any, xp: Any, counts: Any = None) -> tuple[Any, Any]:
+    """The true entries of each row of ``mask`` as (B, s) column indices and a presence mask;
+    ``counts``, the true entries per row, where the caller has them.
 
     One flat search, then rows and columns divided out: far cheaper than a 2-D nonzero of a
     block's (B, n) mask (measured: docs/performance.md, 'Design measurements')."""
     found = xp.flatnonzero(mask)
     rows, cells = found // mask.shape[1], found % mask.shape[1]
-    counts = mask.sum(axis=1)
+    if counts is None:
+        counts = mask.sum(axis=1)
     width = max(int(counts.max()) if len(counts) else 0, 1)
     slots = xp.arange(len(rows)) - (xp.cumsum(counts) - counts)[rows]
     padded = xp.zeros((len(mask), width), dtype=xp.int64)
@@ -378,18 +380,22 @@ def _top(score: Any, count: int, xp: Any) -> Any:
     sample = score[:, ::SAMPLE]
     rank = sample.shape[1] - (2 * count // SAMPLE + 1)
     if rank < 0:
-        return xp.argpartition(score, n - count, axis=1)[:, n - count :]
+        return _partitioned(score, count, xp)
     passed = score >= xp.partition(sample, rank, axis=1)[:, rank : rank + 1]
     passing = passed.sum(axis=1)
     whole = (passing < count) | (passing > 8 * count)
     if bool(whole.all()):
-        return xp.argpartition(score, n - count, axis=1)[:, n - count :]
+        return _partitioned(score, count, xp)
     passed[whole] = False
-    cells, present = _padded(passed, xp)
+    cells, present = _padded(passed, xp, xp.where(whole, 0, passing))
     values = xp.where(present, score[xp.arange(len(score))[:, None], cells], -xp.inf)
-    width = cells.shape[1]
-    best = xp.argpartition(values, width - count, axis=1)[:, width - count :]
-    top = xp.take_along_axis(cells, best, axis=1)
+    top = xp.take_along_axis(cells, _partitioned(values, count, xp), axis=1)
     if bool(whole.any()):
-        top[whole] = xp.argpartition(score[whole], n - count, axis=1)[:, n - count :]
+        top[whole] = _partitioned(score[whole], count, xp)
     return top
+
+
+def _partitioned(score: Any, count: int, xp: Any) -> Any:
+    """The columns of each row's ``count`` highest scores, by one partition of the row."""
+    n = score.shape[1]
+    return xp.argpartition(score, n - count, axis=1)[:, n - count :]
