@@ -15,6 +15,8 @@ import scipy.sparse
 from dualpix.errors import DualpixError
 from dualpix.patterns import bernoulli_signs
 from dualpix.reconstruction.noise import differential_noise
+from dualpix.reconstruction.transport.atoms import DenseAtoms
+from dualpix.reconstruction.transport.block_solver import RESIDUAL_FLOOR, solve_block
 from dualpix.reconstruction.transport.global_light import (
     global_model,
     node_count,
@@ -202,6 +204,55 @@ def test_direct_only_rows_keep_their_sparse_result_exactly(signs):
     )
     assert (default.coefficients != sparse.coefficients).nnz == 0
     assert not np.any(default.global_weights)
+
+
+class _CountedAtoms(DenseAtoms):
+    """Aᵀ that counts the rows it screens: one per pixel at first, one per re-screening."""
+
+    screened = 0
+
+    def correlate(self, y):
+        self.screened += len(y)
+        return super().correlate(y)
+
+
+def _rescreened(signs, truth, grid, flood_given: bool):
+    """A noise-free block's pursuit (with the flood-lit values, as before a global part, or
+    without) and how many of its rows were re-screened."""
+    y, _, flood = _scan(signs, truth, 0.0)
+    atoms = _CountedAtoms(np.ascontiguousarray(signs.T))
+    rows = y.T.copy()
+    tol = np.full(len(rows), RESIDUAL_FLOOR)
+    given = {"flood": flood, "totals": np.ones(truth.shape[1], np.float32)} if flood_given else {}
+    solution = solve_block(atoms, rows, tol, grid, TransportSettings().rule, 300, 0.1, **given)
+    return solution, atoms.screened - len(rows)
+
+
+def test_pixels_lacking_only_global_light_are_left_to_the_tents(signs):
+    """A pixel whose pursuit explains its ±1 rows but not its flood-lit value lacks light the
+    patterns barely see: with a global part to follow it is not re-screened. Pixels whose
+    sparse rows predict their flood-lit value (weak cells hidden beside strong ones) are
+    re-screened as before, with the same result."""
+    hidden = _direct(24, seed=14)
+    rng = np.random.default_rng(16)
+    for row in hidden:
+        row[rng.choice(CELLS, 6, replace=False)] += 0.005 * row.sum()
+    alone, rescreened_alone = _rescreened(signs, hidden, GRID, flood_given=False)
+    beside, rescreened_beside = _rescreened(signs, hidden, GRID, flood_given=True)
+    assert rescreened_beside == rescreened_alone > 0
+    assert all(np.array_equal(getattr(alone, f), getattr(beside, f)) for f in ("cells", "values"))
+    # on a finer grid the ±1 rows see 20 % of smooth light too weakly to leave 1 % unexplained
+    grid = (64, 64)
+    direct = np.zeros((24, grid[0] * grid[1]))
+    for row in direct:
+        row[rng.choice(len(row), 2, replace=False)] = rng.uniform(0.5, 1.0, 2)
+    yy, xx = np.mgrid[: grid[0], : grid[1]] / grid[0]
+    field = np.exp(-((xx - 0.4) ** 2 + (yy - 0.6) ** 2) / 0.5).ravel()
+    truth = direct + np.outer(direct.sum(axis=1) / 4, field / field.sum())
+    fine = bernoulli_signs(22, grid, PATTERNS).astype(np.float32)
+    _, rescreened_alone = _rescreened(fine, truth, grid, flood_given=False)
+    _, rescreened_beside = _rescreened(fine, truth, grid, flood_given=True)
+    assert rescreened_alone == 24 and rescreened_beside == 0
 
 
 def test_processes_give_the_same_global_part_as_one_process(signs):

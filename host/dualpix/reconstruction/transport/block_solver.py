@@ -46,6 +46,16 @@ ROUND_LIMIT = 0.5
 again: one that does not is far from sparse (lit by interreflection alone), and a better pool
 cannot change that. Nor does a pixel that spent its whole budget screen again: there a new pool
 gained nothing (measured: docs/performance.md, 'Design measurements')"""
+SETTLED = 0.01
+"""with a global part to follow, a pixel whose pursuit predicts its held-back rows within this
+share of their norm but misses its flood-lit value by more than GLOBAL_SHARE is not
+re-screened (``_left_to_tents``)"""
+GLOBAL_SHARE = 0.1
+"""of a pixel's flood-lit value: light this far beyond what its sparse result holds, while its
+±1 rows are explained (SETTLED), is light the ±1 patterns barely see: global light, which the
+tents hold. A re-screening of such a pixel found cells that imitate it, and whether it ran
+changed no relit pattern by 0.001 points while it cost a sixth of a corner block's time
+(measured: docs/performance.md, 'Global pixels left to the tents')"""
 GROW_RADIUS = 2
 """cells on each side of a found atom that join the pool (5 x 5 around it)"""
 GROW_CORE = 0.1
@@ -87,10 +97,14 @@ def solve_in_bases(
     held_back: float,
     xp: Any = np,
     screened: Any = None,
+    tents_follow: bool = False,
 ) -> tuple[BlockSolution, Any]:
     """A block solved in each basis of ``atoms`` (one Aᵀ per basis, the preferred first), each
     pixel keeping the result that promises the least relighting error: that result and the
     index of its basis.
+
+    ``tents_follow``: the global part will fit these pixels next, so what only it can hold is
+    left to it (``_left_to_tents``; ``flood`` must be given).
 
     ``screened`` is y Aᵀ in the first basis (B, n, signed) where the caller already has it (the
     global part derives it for its second pursuit); it is not changed.
@@ -102,7 +116,10 @@ def solve_in_bases(
     basis, ``totals`` and ``flood`` are not used.
     """
     correlations = None if screened is None else xp.abs(screened)
-    best = solve_block(atoms[0], y, tol, layout, rule, pool, held_back, xp, correlations)
+    flood_of = (lambda rows: flood[rows]) if tents_follow else (lambda rows: None)
+    best = solve_block(
+        atoms[0], y, tol, layout, rule, pool, held_back, xp, correlations, flood_of(...), totals[0]
+    )
     basis = xp.zeros(len(y), dtype=xp.uint8)
     if len(atoms) == 1:
         return best, basis
@@ -112,7 +129,18 @@ def solve_in_bases(
         todo = xp.flatnonzero(best.stopped != TOLERANCE)
         if len(todo) == 0:
             break
-        trial = solve_block(atoms[index], y[todo], tol[todo], layout, rule, pool, held_back, xp)
+        trial = solve_block(
+            atoms[index],
+            y[todo],
+            tol[todo],
+            layout,
+            rule,
+            pool,
+            held_back,
+            xp,
+            flood=flood_of(todo),
+            totals=totals[index],
+        )
         trial_score = _relight_score(trial, totals[index], flood[todo], rows, xp)
         improved = xp.flatnonzero(trial_score < score[todo])
         where = todo[improved]
@@ -131,9 +159,13 @@ def _relight_score(solution: BlockSolution, totals: Any, flood: Any, rows: int, 
     (held-back rows, never fitted). Both are measured, not fitted, and in the same units in
     every basis, so the scores of different bases compare directly.
     """
+    return (predicted_flood(solution, totals, xp) - flood) ** 2 + solution.error**2 / rows
+
+
+def predicted_flood(solution: BlockSolution, totals: Any, xp: Any) -> Any:
+    """Each pixel's flood-lit value as its sparse row in one basis predicts it: Σ x_j (Ψ 1)_j."""
     present = xp.arange(solution.cells.shape[1])[None, :] < solution.size[:, None]
-    predicted = xp.sum(xp.where(present, solution.values * totals[solution.cells], 0.0), axis=1)
-    return (predicted - flood) ** 2 + solution.error**2 / rows
+    return xp.sum(xp.where(present, solution.values * totals[solution.cells], 0.0), axis=1)
 
 
 def unpursued(y: Any, held_rows: int, xp: Any) -> BlockSolution:
@@ -167,6 +199,8 @@ def solve_block(
     held_back: float,
     xp: Any = np,
     correlations: Any = None,
+    flood: Any = None,
+    totals: Any = None,
 ) -> BlockSolution:
     """Reflectance functions of a block: ``atoms`` Aᵀ (n, k; ``transport.atoms``), ``y`` (B, k),
     ``tol`` (B,).
@@ -174,6 +208,9 @@ def solve_block(
     ``layout`` is the basis's 2-D coefficient layout (the pattern grid), ``pool`` the cells per
     pixel, ``held_back`` the share of rows held back to decide where pursuits stop (0: none).
     ``correlations`` is |y Aᵀ| (B, n) float32 where already known (it is used as scratch).
+    ``flood`` (B,), the flood-lit values, is given where a global part fits the pixels next
+    (with ``totals``, the basis's Ψ 1): pixels whose only unexplained light is global are then
+    not re-screened (``_left_to_tents``).
     """
     y = y.astype(xp.float32)
     fit = y.shape[1] - held_back_rows(y.shape[1], held_back) if held_back > 0 else None
@@ -182,7 +219,10 @@ def solve_block(
     pools = _pools(correlations, *_seeds(correlations, row_norms(y, xp), xp), layout, pool, xp)
     best = _pursue(atoms, pools, y, tol, rule, fit, xp)
     scale = row_norms(y[:, fit:] if fit is not None else y, xp)
-    todo = xp.flatnonzero(best.error < ROUND_LIMIT * scale)
+    again = best.error < ROUND_LIMIT * scale
+    if flood is not None:
+        again &= ~_left_to_tents(best, totals, flood, scale, xp)
+    todo = xp.flatnonzero(again)
     for _ in range(RESCREENS):
         todo = todo[(best.stopped[todo] != TOLERANCE) & (best.stopped[todo] != _BUDGET)]
         if len(todo) == 0:
@@ -203,6 +243,14 @@ def solve_block(
         trial = _pursue(atoms, pools, y[todo], tol[todo], rule, fit, xp)
         best, todo = _better(best, trial, todo, strong, xp)
     return best
+
+
+def _left_to_tents(solution: BlockSolution, totals: Any, flood: Any, scale: Any, xp: Any) -> Any:
+    """Pixels whose pursuit explains their ±1 rows (held-back error within SETTLED of the
+    held-back rows' ``scale``) but not their flood-lit value (off by more than GLOBAL_SHARE):
+    what they lack is global light, which the ±1 patterns barely see and the tents hold."""
+    missed = xp.abs(predicted_flood(solution, totals, xp) - flood) > GLOBAL_SHARE * xp.abs(flood)
+    return missed & (solution.error < SETTLED * scale)
 
 
 def _seeds(correlations: Any, norms: Any, xp: Any) -> tuple[Any, Any]:

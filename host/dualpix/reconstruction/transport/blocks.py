@@ -90,12 +90,14 @@ class BlockProblem:
         ones as pursuits that found nothing (basis 0)."""
         spread = self._spread(y, flood, xp)
         if not bool(spread.any()):  # the usual block: no copies of its rows
-            return pursue(y, tol, flood, screened)
+            return pursue(y, tol, flood, screened, tents_follow=True)
         solution = unpursued(y, self._held_rows(y), xp)
         basis = xp.zeros(len(y), dtype=xp.uint8)
         sparse = xp.flatnonzero(~spread)
         if len(sparse):
-            found, basis[sparse] = pursue(y[sparse], tol[sparse], flood[sparse], screened[sparse])
+            found, basis[sparse] = pursue(
+                y[sparse], tol[sparse], flood[sparse], screened[sparse], tents_follow=True
+            )
             solution = replace_rows(solution, found, sparse, xp)
         return solution, basis
 
@@ -123,7 +125,9 @@ class BlockProblem:
             self._on_device = self._device_arrays(xp)
         atoms, totals, seen, atoms_seen, tents_screened = self._on_device
 
-        def pursue(y: Any, tol: Any, flood: Any, screened: Any = None) -> tuple[Any, Any]:
+        def pursue(
+            y: Any, tol: Any, flood: Any, screened: Any = None, tents_follow: bool = False
+        ) -> tuple[Any, Any]:
             return solve_in_bases(
                 atoms,
                 totals,
@@ -136,6 +140,7 @@ class BlockProblem:
                 self.held_back,
                 xp,
                 screened,
+                tents_follow,
             )
 
         y, tol = xp.asarray(y), xp.asarray(tol)
