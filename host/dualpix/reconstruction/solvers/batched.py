@@ -15,7 +15,7 @@ import numpy as np
 
 COMPACT = 0.5
 """when fewer than this share of a batch's pixels still run, the finished ones are set aside"""
-HELD_BACK_PATIENCE = 2
+HELD_BACK_PATIENCE = 3
 """iterations without a better prediction of the held-back rows before a pursuit that holds
 rows back stops: fewer stop too early, more gain nothing (measured: docs/performance.md,
 'Design measurements')"""
