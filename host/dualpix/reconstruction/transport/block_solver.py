@@ -53,9 +53,9 @@ re-screened (``_left_to_tents``)"""
 GLOBAL_SHARE = 0.1
 """of a pixel's flood-lit value: light this far beyond what its sparse result holds, while its
 ±1 rows are explained (SETTLED), is light the ±1 patterns barely see: global light, which the
-tents hold. A re-screening of such a pixel found cells that imitate it, and whether it ran
-changed no relit pattern by 0.001 points while it cost a sixth of a corner block's time
-(measured: docs/performance.md, 'Global pixels left to the tents')"""
+tents hold. A re-screening of such a pixel finds cells that imitate it: leaving it out cut a
+sixth of a corner block's CPU and moved its relit patterns by 0.02 points at most (measured:
+docs/performance.md, 'Global pixels left to the tents')"""
 GROW_RADIUS = 2
 """cells on each side of a found atom that join the pool (5 x 5 around it)"""
 GROW_CORE = 0.1
