@@ -53,8 +53,8 @@ re-screened (``_left_to_tents``)"""
 GLOBAL_SHARE = 0.1
 """of a pixel's flood-lit value: light this far beyond what its sparse result holds, while its
 ±1 rows are explained (SETTLED), is light the ±1 patterns barely see: global light, which the
-tents hold. A re-screening of such a pixel finds cells that imitate it: leaving it out cut a
-sixth of a corner block's CPU and moved its relit patterns by 0.02 points at most (measured:
+tents hold. A re-screening of such a pixel finds cells that imitate it: leaving it out cut 7 %
+of a whole corner run's CPU and moved its relit patterns by 0.003 points (measured:
 docs/performance.md, 'Global pixels left to the tents')"""
 GROW_RADIUS = 2
 """cells on each side of a found atom that join the pool (5 x 5 around it)"""
