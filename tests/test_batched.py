@@ -6,6 +6,7 @@ import pytest
 from dualpix.reconstruction.solvers import comparable_group, omp, romp
 from dualpix.reconstruction.solvers.batched import (
     HELD_BACK_PATIENCE,
+    STEADY_HELD_BACK,
     STOP_REASONS,
     Rule,
     batch_pursuit,
@@ -54,11 +55,14 @@ def test_same_supports_stops_and_coefficients_as_the_per_pixel_solvers(problem, 
         )
 
 
-def test_held_back_rows_choose_the_support_which_is_then_fitted_on_all_rows(problem):
+@pytest.mark.parametrize("held", [30, 100])
+def test_held_back_rows_choose_the_support_which_is_then_fitted_on_all_rows(problem, held):
     """The support is the iterate predicting the held-back rows best, found by stopping
-    HELD_BACK_PATIENCE iterations after it; its coefficients are least squares on every row."""
+    HELD_BACK_PATIENCE iterations after it (one fewer from STEADY_HELD_BACK held-back rows on);
+    its coefficients are least squares on every row."""
     signs, y, pools, atoms, _ = problem
-    fit, noisy = K - 30, 4  # noise-free pixels predict their held-back rows to round-off
+    fit, noisy = K - held, 4  # noise-free pixels predict their held-back rows to round-off
+    patience = HELD_BACK_PATIENCE - (held >= STEADY_HELD_BACK)
     result = batch_pursuit(atoms[:noisy], y[:noisy], np.zeros(noisy), Rule("romp", 60, 8, 10), fit)
     for b in range(noisy):
         columns = signs[:, pools[b]].astype(np.float64)
@@ -68,7 +72,7 @@ def test_held_back_rows_choose_the_support_which_is_then_fitted_on_all_rows(prob
             error = np.linalg.norm(y[b, fit:] - columns[fit:] @ step.coefficients)
             if error < best_error:
                 best, best_error, support = iterations, error, step.support
-            elif iterations - best >= HELD_BACK_PATIENCE:
+            elif iterations - best >= patience:
                 break
         assert list(result.positions[b, : result.size[b]]) == list(support)
         everything, *_ = np.linalg.lstsq(columns[:, support], y[b], rcond=None)

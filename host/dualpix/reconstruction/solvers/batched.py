@@ -19,6 +19,12 @@ HELD_BACK_PATIENCE = 3
 """iterations without a better prediction of the held-back rows before a pursuit that holds
 rows back stops: fewer stop too early, more gain nothing (measured: docs/performance.md,
 'Design measurements')"""
+STEADY_HELD_BACK = 64
+"""from this many held-back rows on, their error is steady enough to stop one iteration sooner
+(HELD_BACK_PATIENCE − 1; its relative spread over h noisy rows is about 1/√(2h), 9 % at 64):
+with 100 a whole Fig. 2 corner run took 6 % less CPU and relit as well, where 16 rows of a
+small noisy scan relit its spot worse (measured: docs/performance.md, 'Global pixels left to
+the tents')"""
 PIVOT_FLOOR = 1e-10
 """a new atom whose squared pivot is below this fraction of its norm² counts as dependent"""
 STOP_REASONS = ("running", "budget", "tolerance", "iterations", "no-correlation", "check")
@@ -138,6 +144,7 @@ class _State:
         self.residual = y[:, : self.fit].astype(xp.float32)
         self.y_fit = y[:, : self.fit].astype(xp.float64)
         self.holds_back = self.fit < k
+        self.patience = HELD_BACK_PATIENCE - (k - self.fit >= STEADY_HELD_BACK)
         self.best_error = xp.full(count, xp.inf)
         self.best_size = xp.zeros(count, dtype=xp.int64)
         self.best_iteration = xp.zeros(count, dtype=xp.int64)
@@ -258,7 +265,7 @@ class _State:
         self.best_size = xp.where(better, self.size, self.best_size)
         self.best_iteration = xp.where(better, self.iterations, self.best_iteration)
         self.best_coefficients[better] = self.coefficients[better]
-        self.stop(self.iterations - self.best_iteration >= HELD_BACK_PATIENCE, _HELD_BACK)
+        self.stop(self.iterations - self.best_iteration >= self.patience, _HELD_BACK)
 
     def result(self, rows: Any) -> BatchResult:
         """The outcome for these pixels; a held-back pursuit's best support refitted on all rows."""
