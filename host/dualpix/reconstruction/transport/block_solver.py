@@ -116,9 +116,9 @@ def solve_in_bases(
     basis, ``totals`` and ``flood`` are not used.
     """
     correlations = None if screened is None else xp.abs(screened)
-    flood_of = (lambda rows: flood[rows]) if tents_follow else (lambda rows: None)
+    given = flood if tents_follow else None
     best = solve_block(
-        atoms[0], y, tol, layout, rule, pool, held_back, xp, correlations, flood_of(...), totals[0]
+        atoms[0], y, tol, layout, rule, pool, held_back, xp, correlations, given, totals[0]
     )
     basis = xp.zeros(len(y), dtype=xp.uint8)
     if len(atoms) == 1:
@@ -138,7 +138,7 @@ def solve_in_bases(
             pool,
             held_back,
             xp,
-            flood=flood_of(todo),
+            flood=None if given is None else given[todo],
             totals=totals[index],
         )
         trial_score = _relight_score(trial, totals[index], flood[todo], rows, xp)
@@ -159,13 +159,15 @@ def _relight_score(solution: BlockSolution, totals: Any, flood: Any, rows: int, 
     (held-back rows, never fitted). Both are measured, not fitted, and in the same units in
     every basis, so the scores of different bases compare directly.
     """
-    return (predicted_flood(solution, totals, xp) - flood) ** 2 + solution.error**2 / rows
+    predicted = predicted_flood(solution, totals[solution.cells], xp)
+    return (predicted - flood) ** 2 + solution.error**2 / rows
 
 
-def predicted_flood(solution: BlockSolution, totals: Any, xp: Any) -> Any:
-    """Each pixel's flood-lit value as its sparse row in one basis predicts it: Σ x_j (Ψ 1)_j."""
+def predicted_flood(solution: BlockSolution, per_cell: Any, xp: Any) -> Any:
+    """Each pixel's flood-lit value as its sparse row predicts it: Σ x_j (Ψ 1)_j, ``per_cell``
+    (B, s) being (Ψ 1)_j of each of its cells in the pixel's basis."""
     present = xp.arange(solution.cells.shape[1])[None, :] < solution.size[:, None]
-    return xp.sum(xp.where(present, solution.values * totals[solution.cells], 0.0), axis=1)
+    return xp.sum(xp.where(present, solution.values * per_cell, 0.0), axis=1, dtype=xp.float64)
 
 
 def unpursued(y: Any, held_rows: int, xp: Any) -> BlockSolution:
@@ -249,7 +251,8 @@ def _left_to_tents(solution: BlockSolution, totals: Any, flood: Any, scale: Any,
     """Pixels whose pursuit explains their ±1 rows (held-back error within SETTLED of the
     held-back rows' ``scale``) but not their flood-lit value (off by more than GLOBAL_SHARE):
     what they lack is global light, which the ±1 patterns barely see and the tents hold."""
-    missed = xp.abs(predicted_flood(solution, totals, xp) - flood) > GLOBAL_SHARE * xp.abs(flood)
+    predicted = predicted_flood(solution, totals[solution.cells], xp)
+    missed = xp.abs(predicted - flood) > GLOBAL_SHARE * xp.abs(flood)
     return missed & (solution.error < SETTLED * scale)
 
 

@@ -44,6 +44,7 @@ from dualpix.reconstruction.transport.block_solver import (
     RESIDUAL_FLOOR,
     TOLERANCE,
     BlockSolution,
+    predicted_flood,
     replace_rows,
     select_rows,
 )
@@ -175,7 +176,7 @@ def fit_global(
     k = y.shape[1]
     weight = float(np.sqrt(k))
     weights = xp.zeros((len(y), seen.shape[1]), dtype=xp.float32)
-    predicted = _predicted_flood(first, basis, totals, xp)
+    predicted = predicted_flood(first, _by_basis(totals, basis, first.cells, xp), xp)
     missed = xp.abs(predicted - flood)
     residual = xp.sum(first.residual.astype(xp.float64) ** 2, axis=1)
     at_noise = residual <= k * noise**2 * (1.0 + FIT_SIGMAS * np.sqrt(2.0 / k))
@@ -251,13 +252,6 @@ def _second_pursuit(
     screened, tents_screened = screening
     again_screened = screened[pixels] - xp.matmul(start.astype(xp.float32), tents_screened)
     return pursue(less, again_tol.astype(xp.float32), again_flood, again_screened)
-
-
-def _predicted_flood(solution: BlockSolution, basis: Any, totals: list[Any], xp: Any) -> Any:
-    """Each pixel's flood-lit value as its sparse row predicts it: Σ x_j (Ψ 1)_j."""
-    present = xp.arange(solution.cells.shape[1])[None, :] < solution.size[:, None]
-    per_cell = _by_basis(totals, basis, solution.cells, xp)
-    return xp.sum(xp.where(present, solution.values * per_cell, 0.0), axis=1, dtype=xp.float64)
 
 
 def _by_basis(tables: list[Any], basis: Any, cells: Any, xp: Any) -> Any:
